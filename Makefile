@@ -1,0 +1,42 @@
+# netsusp — the two set-up commands are `make run` and `make test`.
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+SCENARIO ?= scenarios/table2_a.toml
+STAMP   := $(VENV)/.installed
+
+.PHONY: all venv install test test-fast lint typecheck bench run tables clean
+
+all: test
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+venv install: $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not vcan and not slow"
+
+lint: $(STAMP)
+	$(BIN)/ruff check netsusp_core nodes tests benchmarks
+
+typecheck: $(STAMP)
+	$(BIN)/mypy netsusp_core
+
+bench: $(STAMP)
+	$(BIN)/python -m benchmarks.run --out BENCHMARKS.md
+
+tables: $(STAMP)
+	$(BIN)/netsusp tables
+
+run: $(STAMP)
+	$(BIN)/python -m nodes.launch --scenario $(SCENARIO)
+
+clean:
+	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,287 @@
+"""Random network channels: delivery, delay, burst loss, lateness, corruption, outages.
+
+A channel carries one packet per sample, stamped with its sample index ``s``.  For
+each packet it draws (all seeded, reproducible, in a fixed order):
+
+* delivery: Bernoulli with probability ``delivery_probability`` (the paper's delta —
+  the tables use delta as the probability that a packet is *delivered*; PDS counts
+  drops), or a Gilbert-Elliott two-state burst-loss chain;
+* delay ``tau`` in whole samples, uniform in ``[0, m)`` (``0`` when ``m = 0``);
+  with probability ``late_probability`` the packet is late instead: ``tau`` uniform in
+  ``[max(m,1), 2 max(m,1)]``;
+* corruption (the receiver's E2E check rejects it) and duplication (the buffer
+  ignores the copy);
+* scheduled outages (``[start_s, end_s)`` in seconds): every packet sent inside is lost.
+
+A packet stamped ``s`` is *usable* by its buffer at tick ``s + m`` iff it was
+delivered, not corrupted, not in an outage, and ``tau < max(m, 1)`` (docs/derivation.md
+section 4: with ``m = 0`` an on-time packet arrives inside its own tick).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from netsusp_core.errors import ParameterError
+from netsusp_core.types import BoolArray, IntArray
+
+__all__ = [
+    "GilbertElliott",
+    "Outage",
+    "ChannelModel",
+    "ChannelRealisation",
+    "STREAMS",
+    "stream_rng",
+    "check_probability",
+    "check_delay_bound",
+    "sample_channel",
+    "sample_channels",
+]
+
+#: Independent random streams of one seed (numpy SeedSequence spawn keys).
+STREAMS: dict[str, int] = {"road": 0, "sensor_to_controller": 1, "controller_to_actuator": 2}
+
+
+def stream_rng(seed: int, stream: str) -> np.random.Generator:
+    """The Generator of ``stream`` for scenario seed ``seed`` (independent streams)."""
+    if stream not in STREAMS:
+        raise ParameterError(f"stream must be one of {sorted(STREAMS)}, got {stream!r}")
+    if int(seed) < 0:
+        raise ParameterError(f"seed must be >= 0, got {seed!r}")
+    ss = np.random.SeedSequence(int(seed), spawn_key=(STREAMS[stream],))
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def check_probability(name: str, value: float) -> float:
+    """Return ``value`` if it is a probability in [0, 1], else raise ParameterError."""
+    v = float(value)
+    if not math.isfinite(v) or not (0.0 <= v <= 1.0):
+        raise ParameterError(f"{name} must lie in [0, 1], got {value!r}")
+    return v
+
+
+def check_delay_bound(name: str, value: float | int, T: float | None = None) -> int:
+    """A delay bound as a whole number of samples >= 0.
+
+    ``value`` is in samples, or in seconds when ``T`` is given (then it must be a
+    whole multiple of ``T`` to 1e-9 relative).
+    """
+    v = float(value)
+    samples = v / T if T is not None else v
+    unit = f" s (T={T} s)" if T is not None else " samples"
+    if not math.isfinite(samples) or samples < 0:
+        raise ParameterError(f"{name} must be >= 0, got {value!r}{unit}")
+    n = round(samples)
+    if abs(samples - n) > 1e-9 * max(1.0, abs(samples)):
+        raise ParameterError(
+            f"{name} must be a whole number of samples, got {value!r}{unit} = {samples!r} samples"
+        )
+    return int(n)
+
+
+@dataclass(frozen=True)
+class GilbertElliott:
+    """Two-state Markov burst loss: Good <-> Bad with per-sample transition probabilities.
+
+    ``loss_good`` / ``loss_bad`` are the loss probabilities in each state.  The chain
+    starts in its stationary distribution.
+    """
+
+    p_good_to_bad: float
+    p_bad_to_good: float
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    def __post_init__(self) -> None:
+        check_probability("p_good_to_bad", self.p_good_to_bad)
+        check_probability("p_bad_to_good", self.p_bad_to_good)
+        check_probability("loss_good", self.loss_good)
+        check_probability("loss_bad", self.loss_bad)
+        if self.p_good_to_bad + self.p_bad_to_good <= 0:
+            raise ParameterError("p_good_to_bad + p_bad_to_good must be > 0, got 0")
+
+    @property
+    def stationary_bad(self) -> float:
+        return self.p_good_to_bad / (self.p_good_to_bad + self.p_bad_to_good)
+
+    @property
+    def mean_loss(self) -> float:
+        pb = self.stationary_bad
+        return (1 - pb) * self.loss_good + pb * self.loss_bad
+
+
+@dataclass(frozen=True)
+class Outage:
+    """The channel is down for packets sent in ``[start_s, end_s)`` seconds."""
+
+    start_s: float
+    end_s: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.start_s) and math.isfinite(self.end_s)):
+            raise ParameterError(f"outage bounds must be finite, got {self!r}")
+        if self.start_s < 0 or self.end_s <= self.start_s:
+            raise ParameterError(
+                f"outage needs 0 <= start_s < end_s, got start_s={self.start_s}, end_s={self.end_s}"
+            )
+
+
+@dataclass(frozen=True)
+class ChannelModel:
+    """One network channel (sensor->controller or controller->actuator).
+
+    Parameters
+    ----------
+    delay_bound_samples : int
+        m, the buffer's constant delay [samples], ``>= 0``.
+    delivery_probability : float
+        delta in [0, 1] (Bernoulli model; ignored when ``burst`` is set).
+    burst : GilbertElliott or None
+        Burst-loss model replacing the Bernoulli draw.
+    late_probability, corruption_probability, duplicate_probability : float
+        Per packet, in [0, 1].
+    outages : sequence of Outage
+        Scheduled down times [s].
+    """
+
+    delay_bound_samples: int = 0
+    delivery_probability: float = 1.0
+    burst: GilbertElliott | None = None
+    late_probability: float = 0.0
+    corruption_probability: float = 0.0
+    duplicate_probability: float = 0.0
+    outages: tuple[Outage, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        m = self.delay_bound_samples
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+            raise ParameterError(
+                f"delay_bound_samples must be a whole number of samples >= 0, got {m!r}"
+            )
+        check_probability("delivery_probability (delta)", self.delivery_probability)
+        check_probability("late_probability", self.late_probability)
+        check_probability("corruption_probability", self.corruption_probability)
+        check_probability("duplicate_probability", self.duplicate_probability)
+        object.__setattr__(self, "outages", tuple(self.outages))
+
+    @property
+    def effective_delivery(self) -> float:
+        """Probability that a packet is usable, outages excluded."""
+        base = (1.0 - self.burst.mean_loss) if self.burst else self.delivery_probability
+        return base * (1.0 - self.late_probability) * (1.0 - self.corruption_probability)
+
+    @property
+    def is_bernoulli(self) -> bool:
+        """True if usability is i.i.d. per packet (no bursts, no outages)."""
+        return self.burst is None and not self.outages
+
+
+@dataclass(frozen=True)
+class ChannelRealisation:
+    """The drawn fate of every packet; arrays of shape ``(S, K)`` (seeds, samples).
+
+    ``delay`` is tau [samples]; ``usable[s, k]`` tells whether packet stamped ``k`` is
+    released by its buffer at tick ``k + m``.
+    """
+
+    delivered: BoolArray
+    delay: IntArray
+    late: BoolArray
+    corrupted: BoolArray
+    duplicated: BoolArray
+    in_outage: BoolArray
+    usable: BoolArray
+    delay_bound_samples: int
+
+    @property
+    def dropped_count(self) -> IntArray:
+        """Packets not usable, per seed (the paper's PDS for one channel)."""
+        out: IntArray = np.count_nonzero(~self.usable, axis=-1).astype(np.int64)
+        return out
+
+
+def _draw_one(model: ChannelModel, rng: np.random.Generator, n: int, T: float) -> tuple[
+    BoolArray, IntArray, BoolArray, BoolArray, BoolArray, BoolArray
+]:
+    m = int(model.delay_bound_samples)
+    width = max(m, 1)
+    # Fixed draw order (the fault-injector node draws with this same function); a
+    # draw whose probability is 0 is skipped, which keeps the order a function of
+    # the model alone.
+    zeros = np.zeros(n, dtype=bool)
+    u_loss = rng.random(n) if (model.burst or model.delivery_probability < 1.0) else None
+    late = rng.random(n) < model.late_probability if model.late_probability > 0 else zeros
+    on_time_delay = rng.integers(0, width, size=n) if m > 1 else np.zeros(n, dtype=np.int64)
+    late_delay = (
+        rng.integers(width, 2 * width + 1, size=n) if late.any() else np.zeros(n, dtype=np.int64)
+    )
+    corrupted = (
+        rng.random(n) < model.corruption_probability
+        if model.corruption_probability > 0
+        else zeros
+    )
+    duplicated = (
+        rng.random(n) < model.duplicate_probability if model.duplicate_probability > 0 else zeros
+    )
+    if u_loss is None:
+        delivered = ~zeros
+    elif model.burst is None:
+        delivered = u_loss < model.delivery_probability
+    else:
+        ge = model.burst
+        u_state = rng.random(n)
+        bad = np.empty(n, dtype=bool)
+        state_bad = u_state[0] < ge.stationary_bad
+        for k in range(n):
+            if k > 0:
+                if state_bad:
+                    state_bad = not (u_state[k] < ge.p_bad_to_good)
+                else:
+                    state_bad = bool(u_state[k] < ge.p_good_to_bad)
+            bad[k] = state_bad
+        loss_p = np.where(bad, ge.loss_bad, ge.loss_good)
+        delivered = u_loss >= loss_p
+    delay = np.where(late, late_delay, on_time_delay).astype(np.int64)
+    t = np.arange(n) * T
+    in_outage = np.zeros(n, dtype=bool)
+    for o in model.outages:
+        in_outage |= (t >= o.start_s - 1e-12) & (t < o.end_s - 1e-12)
+    return delivered, delay, late, corrupted, duplicated, in_outage
+
+
+def sample_channel(
+    model: ChannelModel, rng: np.random.Generator, n_samples: int, T: float
+) -> ChannelRealisation:
+    """Draw the fate of ``n_samples`` packets of one seed; arrays of shape ``(1, n)``."""
+    return sample_channels(model, [rng], n_samples, T)
+
+
+def sample_channels(
+    model: ChannelModel,
+    rngs: Sequence[np.random.Generator],
+    n_samples: int,
+    T: float,
+) -> ChannelRealisation:
+    """Draw packet fates for many seeds, one Generator per seed; arrays ``(S, n)``."""
+    if n_samples < 1:
+        raise ParameterError(f"n_samples must be >= 1, got {n_samples!r}")
+    parts = [_draw_one(model, rng, n_samples, T) for rng in rngs]
+    delivered, delay, late, corrupted, duplicated, in_outage = (
+        np.stack([p[i] for p in parts]) for i in range(6)
+    )
+    width = max(int(model.delay_bound_samples), 1)
+    usable = delivered & ~corrupted & ~in_outage & (delay < width)
+    return ChannelRealisation(
+        delivered=delivered,
+        delay=delay,
+        late=late,
+        corrupted=corrupted,
+        duplicated=duplicated,
+        in_outage=in_outage,
+        usable=usable,
+        delay_bound_samples=int(model.delay_bound_samples),
+    )

@@ -1,0 +1,596 @@
+"""The networked system and the gain designs: the paper's Theorem 1 and the baselines.
+
+Everything here is offline mathematics: it turns a plant, a road and the two delay
+bounds into a :class:`ControlLaw` (gains) that :mod:`netsusp_core.controller` runs.
+
+Designs
+-------
+``paper``
+    Theorem 1: state transformation (10)-(11), weights Q_zu, Q_wu, R_tilde of (14),
+    Riccati (18), Stein (19), law (16).  Typos resolved in docs/derivation.md s. 3-5.
+``exact``
+    The exact optimum of the drop-free delayed problem by state augmentation:
+    state (x, u(k-m_ca) .. u(k-1)) with the exosystem as feedforward.
+``exact_z``
+    The same optimum reached through the transformation (10): cost (8) is, exactly,
+    a delay-free cost in (z, w, u) (docs/derivation.md s. 3.3).  Tests check its gains
+    equal ``exact``'s, which checks both.
+``lqr``
+    An LQR designed as if there were no delays (m_sc = m_ca = 0), run on the delayed loop.
+``passive``
+    u = 0.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.csgraph
+
+from netsusp_core.errors import ParameterError, SolverError
+from netsusp_core.plant import DiscretePlant, check_positive
+from netsusp_core.road import Exosystem
+from netsusp_core.types import FloatArray
+
+__all__ = [
+    "CostWeights",
+    "PAPER_WEIGHTS",
+    "RoadCoupling",
+    "NetworkedSystem",
+    "Predictor",
+    "ControlLaw",
+    "LQSolution",
+    "PaperWeights",
+    "Design",
+    "solve_lq_exosystem",
+    "paper_weights",
+    "design",
+    "DESIGNS",
+    "road_coupling_matrix",
+    "solve_stein",
+    "history_length",
+    "exact_z_weights",
+]
+
+#: Tolerance on the relative residuals of the Riccati and Stein equations.
+RESIDUAL_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of cost (8): ``Q = diag(q1, q2, q3)`` on [SMA, SD, TD] and ``R`` on u.
+
+    Units: q1 [1/(m/s^2)^2], q2, q3 [1/m^2], R [1/N^2] (J is dimensionless).
+    """
+
+    q1: float = 8e7
+    q2: float = 1.5e7
+    q3: float = 2e7
+    R: float = 212.05
+
+    def __post_init__(self) -> None:
+        for name in ("q1", "q2", "q3"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v < 0:
+                raise ParameterError(f"{name} must be a finite number >= 0, got {v!r}")
+        check_positive("R (control weight)", self.R)
+
+    @property
+    def Q(self) -> FloatArray:
+        return np.diag([self.q1, self.q2, self.q3])
+
+
+PAPER_WEIGHTS = CostWeights()
+
+
+class RoadCoupling(enum.Enum):
+    """How the road enters the sampled plant."""
+
+    #: Eq. (1): v held over each sample, ``x(k+1) = A x + B u + D F w(k)``.
+    ZOH = "zoh"
+    #: The continuous road of eq. (5) integrated exactly between samples:
+    #: ``x(k+1) = A x + B u + D_w w(k)`` with ``D_w`` from one augmented expm.
+    CONTINUOUS = "continuous"
+
+
+def road_coupling_matrix(
+    plant: DiscretePlant, exo: Exosystem, coupling: RoadCoupling
+) -> FloatArray:
+    """D_w (4, 2p): the road's effect over one sample, ``x(k+1) = ... + D_w w(k)``."""
+    if coupling is RoadCoupling.ZOH:
+        out: FloatArray = plant.D @ exo.F
+        return out
+    n, q = 4, exo.G.shape[0]
+    M = np.zeros((n + q, n + q))
+    M[:n, :n] = plant.continuous.A_bar
+    M[:n, n:] = plant.continuous.D_bar @ exo.F
+    M[n:, n:] = exo.G_tilde
+    Phi = scipy.linalg.expm(M * plant.T)
+    out = Phi[:n, n:]
+    return out
+
+
+@dataclass(frozen=True)
+class NetworkedSystem:
+    """Plant, exosystem, delay bounds and weights: everything a design needs.
+
+    ``m_sc``, ``m_ca`` are the buffer delays [samples]; ``Dw`` (4, 2p) the road
+    coupling (``D F`` for the paper's eq. (1)).
+    """
+
+    plant: DiscretePlant
+    exo: Exosystem
+    m_sc: int
+    m_ca: int
+    weights: CostWeights = PAPER_WEIGHTS
+    coupling: RoadCoupling = RoadCoupling.ZOH
+    Dw: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("m_sc", "m_ca"):
+            m = getattr(self, name)
+            if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+                raise ParameterError(
+                    f"{name} must be a whole number of samples >= 0, got {m!r}"
+                )
+            if m > 200:
+                raise ParameterError(f"{name} must be <= 200 samples, got {m}")
+        if abs(self.plant.T - self.exo.T) > 1e-15:
+            raise ParameterError(
+                f"plant T={self.plant.T} s and exosystem T={self.exo.T} s differ"
+            )
+        object.__setattr__(self, "Dw", road_coupling_matrix(self.plant, self.exo, self.coupling))
+
+    @property
+    def A(self) -> FloatArray:
+        return self.plant.A
+
+    @property
+    def B(self) -> FloatArray:
+        return self.plant.B
+
+
+class Predictor(enum.Enum):
+    """How the controller turns buffer 1's output into an estimate of x(k)."""
+
+    #: Use buffer 1's output as if it were x(k) (the delay-ignoring baseline).
+    NONE = "none"
+    #: Law (16) as printed: the held sample is taken to be m_sc samples old.
+    NOMINAL_AGE = "nominal"
+    #: Use the sample's stamp: predict from its true age (model propagation
+    #: through dropouts; docs/derivation.md s. 5.3).
+    TIMESTAMP = "timestamp"
+
+
+@dataclass(frozen=True)
+class ControlLaw:
+    """``u(k) = -Kx xhat(k) - sum_{j=1}^{H} Ku[j-1] u(k-j) - Kw w(k)``.
+
+    ``xhat(k)`` is the predictor's estimate of x(k) built from buffer 1's output.
+    Shapes: Kx (4,), Ku (H,), Kw (2p,).  Units: Kx [N per state unit], Ku [-],
+    Kw [N per exosystem unit].
+    """
+
+    name: str
+    Kx: FloatArray
+    Ku: FloatArray
+    Kw: FloatArray
+    predictor: Predictor
+    m_sc: int
+    m_ca: int
+
+    @property
+    def history_length(self) -> int:
+        return int(self.Ku.shape[0])
+
+
+@dataclass(frozen=True)
+class LQSolution:
+    """Solution of the average-cost LQ problem with an exosystem feedforward.
+
+    ``u = -K s - Kw w``; ``P`` solves the Riccati equation, ``P1`` the Stein equation.
+    Residuals are relative (Frobenius norm of the residual over the norm of the
+    largest term).
+    """
+
+    P: FloatArray
+    P1: FloatArray
+    K: FloatArray
+    Kw: FloatArray
+    riccati_residual: float
+    stein_residual: float
+    effective_r: float  # R + B^T P B (scalar input), must be > 0
+    closed_loop_radius: float
+
+
+def _rel(res: FloatArray, *terms: FloatArray) -> float:
+    scale = max(float(np.linalg.norm(t)) for t in terms)
+    return float(np.linalg.norm(res)) / (scale if scale > 0 else 1.0)
+
+
+def solve_lq_exosystem(
+    A: FloatArray,
+    B: FloatArray,
+    Dw: FloatArray,
+    G: FloatArray,
+    Qss: FloatArray,
+    S: FloatArray,
+    Nsw: FloatArray,
+    Swu: FloatArray,
+    R: FloatArray,
+    *,
+    tolerance: float = RESIDUAL_TOLERANCE,
+) -> LQSolution:
+    """Minimise the average of ``s'Qss s + 2 s'Nsw w + 2 s'S u + 2 w'Swu u + u'R u``.
+
+    Subject to ``s(k+1) = A s + B u + Dw w``, ``w(k+1) = G w`` (w marginally stable,
+    uncontrollable).  The relative value function is ``s'P s + 2 s'P1 w``:
+
+    * Riccati:  ``P = A'PA - (A'PB + S)(R + B'PB)^{-1}(B'PA + S') + Qss``
+    * gain:     ``K = (R + B'PB)^{-1}(B'PA + S')``, ``Acl = A - B K``
+    * Stein:    ``P1 = Acl' P1 G + Nsw + Acl' P Dw - K' Swu'``
+    * feedforward: ``Kw = (R + B'PB)^{-1}(B'P Dw + B'P1 G + Swu')``
+
+    ``R`` may be indefinite: the stabilising solution is sought and
+    ``R + B'PB > 0`` is checked (docs/derivation.md s. 5).
+
+    Shapes: A (n, n), B (n, 1), Dw (n, q), G (q, q), Qss (n, n), S (n, 1),
+    Nsw (n, q), Swu (q, 1), R (1, 1).
+
+    Raises
+    ------
+    SolverError
+        If the Riccati equation has no stabilising solution, ``R + B'PB <= 0``, or a
+        residual exceeds ``tolerance``.
+    """
+    Qss = 0.5 * (Qss + Qss.T)
+    try:
+        P = scipy.linalg.solve_discrete_are(A, B, Qss, R, s=S)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SolverError(f"Riccati equation: no stabilising solution ({exc})") from exc
+    if not np.all(np.isfinite(P)):
+        raise SolverError("Riccati equation: solution is not finite")
+    Reff = R + B.T @ P @ B
+    reff = float(np.min(np.linalg.eigvalsh(0.5 * (Reff + Reff.T))))
+    if not reff > 0:
+        raise SolverError(
+            f"R + B'PB must be > 0 for a minimum, got min eigenvalue {reff:.6g} (limit 0)"
+        )
+    K = np.linalg.solve(Reff, B.T @ P @ A + S.T)
+    ric = A.T @ P @ A - (A.T @ P @ B + S) @ K + Qss - P
+    ric_rel = _rel(ric, P, A.T @ P @ A, Qss)
+    if not ric_rel <= tolerance:
+        raise SolverError(
+            f"Riccati residual {ric_rel:.3g} above tolerance {tolerance:.1g} (relative)"
+        )
+    Acl = A - B @ K
+    rho = float(np.max(np.abs(np.linalg.eigvals(Acl))))
+    if not rho < 1.0:
+        raise SolverError(f"Riccati solution is not stabilising: rho(A - BK) = {rho:.6g} >= 1")
+    N = Nsw + Acl.T @ P @ Dw - K.T @ Swu.T
+    P1 = solve_stein(Acl.T, G, N)
+    stein = Acl.T @ P1 @ G + N - P1
+    stein_rel = _rel(stein, P1, N)
+    if not stein_rel <= tolerance:
+        raise SolverError(
+            f"Stein residual {stein_rel:.3g} above tolerance {tolerance:.1g} (relative)"
+        )
+    Kw = np.linalg.solve(Reff, B.T @ P @ Dw + B.T @ P1 @ G + Swu.T)
+    return LQSolution(
+        P=P,
+        P1=P1,
+        K=K,
+        Kw=Kw,
+        riccati_residual=ric_rel,
+        stein_residual=stein_rel,
+        effective_r=reff,
+        closed_loop_radius=rho,
+    )
+
+
+def solve_stein(M: FloatArray, G: FloatArray, N: FloatArray) -> FloatArray:
+    """Solve the Stein equation ``X - M X G = N`` exactly (no iteration).
+
+    ``M`` (n, n), ``G`` (q, q), ``N`` (n, q).  Columns of X couple only through the
+    non-zero pattern of G, so X splits into independent column blocks (for the road
+    exosystem: one 2-column block per oscillator); each block is solved through its
+    Kronecker form ``(I - G_b' (x) M) vec(X_b) = vec(N_b)``.  A dense G of large
+    size falls back to Bartels-Stewart (:func:`scipy.linalg.solve_sylvester`).
+    Unique iff no product of eigenvalues ``lambda_i(M) mu_j(G)`` equals 1.
+    """
+    n, q = N.shape
+    n_comp, labels = scipy.sparse.csgraph.connected_components(
+        scipy.sparse.csr_matrix(np.abs(G) + np.abs(G.T) > 0), directed=False
+    )
+    blocks: dict[int, list[FloatArray]] = {}
+    for c in range(n_comp):
+        idx = np.flatnonzero(labels == c)
+        blocks.setdefault(idx.size, []).append(idx)
+    X = np.zeros((n, q))
+    try:
+        for size, idx_list in blocks.items():
+            if size * n > 1024:
+                for idx in idx_list:
+                    Gb = G[np.ix_(idx, idx)]
+                    Ginv = np.linalg.inv(Gb)
+                    X[:, idx] = scipy.linalg.solve_sylvester(M, -Ginv, -N[:, idx] @ Ginv)
+                continue
+            I = np.array(idx_list)  # (nb, size)
+            Gb = G[I[:, :, None], I[:, None, :]]  # (nb, size, size)
+            # vec (column-major) of M X G is (G' kron M) vec X.
+            kron = np.einsum("bij,kl->bjkil", Gb, M).reshape(len(idx_list), size * n, size * n)
+            lhs = np.eye(size * n)[None] - kron
+            rhs = N[:, I].transpose(1, 2, 0).reshape(len(idx_list), size * n)
+            sol = np.linalg.solve(lhs, rhs[..., None])[..., 0]
+            X[:, I] = sol.reshape(len(idx_list), size, n).transpose(2, 0, 1)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SolverError(f"Stein equation X - M X G = N: solve failed ({exc})") from exc
+    return X
+
+
+def _powers(A: FloatArray, lo: int, hi: int) -> dict[int, FloatArray]:
+    """{i: A^i} for lo <= i <= hi (negative powers through the inverse)."""
+    out: dict[int, FloatArray] = {0: np.eye(A.shape[0])}
+    Ainv = np.linalg.inv(A)
+    for i in range(1, max(hi, 0) + 1):
+        out[i] = out[i - 1] @ A
+    for i in range(1, max(-lo, 0) + 1):
+        out[-i] = out[-(i - 1)] @ Ainv
+    return out
+
+
+@dataclass(frozen=True)
+class PaperWeights:
+    """Eq. (14) with the typos resolved (B_bar = A^{-m_ca} B).
+
+    Shapes: Qzu (4, 1), Qwu (2p, 1), R1 (1, 1), R_tilde (1, 1), B_bar (4, 1).
+    """
+
+    B_bar: FloatArray
+    Qzu: FloatArray
+    Qwu: FloatArray
+    R1: FloatArray
+    R_tilde: FloatArray
+
+
+def paper_weights(system: NetworkedSystem) -> PaperWeights:
+    """Q_zu, Q_wu, R_tilde_1 and R_tilde = R + R_tilde_1 of eq. (14)."""
+    A, B, C, E = system.A, system.B, system.plant.C, system.plant.E
+    Dw, G, Q = system.Dw, system.exo.G, system.weights.Q
+    m = system.m_ca
+    Ap = _powers(A, -m, m)
+    B_bar = Ap[-m] @ B  # eq. (11): the printed "B_bar = A^{-m}" lacks B
+    Qzu = (C @ Ap[m]).T @ Q @ E
+    for i in range(1, m + 1):
+        Qzu = Qzu - (C @ Ap[i]).T @ Q @ C @ Ap[i - 1] @ B_bar
+    Gp = [np.eye(G.shape[0])]
+    for _ in range(max(m - 1, 0)):
+        Gp.append(Gp[-1] @ G)
+    q = G.shape[0]
+    first = np.zeros((C.shape[0], q))
+    for i in range(1, m + 1):
+        first = first + C @ Ap[m - i] @ Dw @ Gp[i - 1]
+    Qwu = first.T @ Q @ E
+    for i in range(1, m + 1):
+        for j in range(0, m - i + 1):
+            Qwu = Qwu - (C @ Ap[j] @ Dw @ Gp[i - 1]).T @ Q @ C @ Ap[j + i - 1] @ B_bar
+    R1 = E.T @ Q @ E
+    for i in range(1, m + 1):
+        CB = C @ Ap[-i] @ B
+        R1 = R1 - CB.T @ Q @ CB
+    R_tilde = system.weights.R * np.eye(1) + R1
+    return PaperWeights(B_bar=B_bar, Qzu=Qzu, Qwu=Qwu, R1=R1, R_tilde=R_tilde)
+
+
+@dataclass(frozen=True)
+class Design:
+    """A designed controller: the runtime law plus what the design computed."""
+
+    law: ControlLaw
+    solution: LQSolution | None
+    system: NetworkedSystem
+    extras: dict[str, FloatArray] = field(default_factory=dict)
+
+
+def history_length(system: NetworkedSystem) -> int:
+    """H = m_ca + m_sc + 1: the controller's own past commands every law may need.
+
+    The nominal predictor uses u(k - m_ca - i), i = 1..m_sc; the time-stamp
+    predictor u(k - 1 - m_ca); the z-transformation (10) u(k-1) .. u(k-m_ca).
+    """
+    return system.m_ca + system.m_sc + 1
+
+
+def _z_law_history(system: NetworkedSystem, Kz: FloatArray) -> FloatArray:
+    """Ku of the z-form law: z(k) = x(k) + sum_{l=1}^{m} A^{-(m+1-l)} B u(k-l) (eq. (10))."""
+    m, msc = system.m_ca, system.m_sc
+    H = history_length(system)
+    Ku = np.zeros(H)
+    Ap = _powers(system.A, -m, 0)
+    for lag in range(1, m + 1):
+        Ku[lag - 1] = float((Kz @ Ap[-(m + 1 - lag)] @ system.B).item())
+    return Ku
+
+
+def _design_paper(system: NetworkedSystem, predictor: Predictor) -> Design:
+    pw = paper_weights(system)
+    C, Q = system.plant.C, system.weights.Q
+    q = system.exo.G.shape[0]
+    sol = solve_lq_exosystem(
+        system.A,
+        pw.B_bar,
+        system.Dw,
+        system.exo.G,
+        C.T @ Q @ C,
+        pw.Qzu,
+        np.zeros((4, q)),
+        pw.Qwu,
+        pw.R_tilde,
+    )
+    law = ControlLaw(
+        name="paper" if predictor is Predictor.NOMINAL_AGE else "paper_ts",
+        Kx=sol.K[0].copy(),
+        Ku=_z_law_history(system, sol.K),
+        Kw=sol.Kw[0].copy(),
+        predictor=predictor,
+        m_sc=system.m_sc,
+        m_ca=system.m_ca,
+    )
+    extras = {
+        "B_bar": pw.B_bar,
+        "Qzu": pw.Qzu,
+        "Qwu": pw.Qwu,
+        "R1": pw.R1,
+        "R_tilde": pw.R_tilde,
+    }
+    return Design(law=law, solution=sol, system=system, extras=extras)
+
+
+def exact_z_weights(system: NetworkedSystem) -> dict[str, FloatArray]:
+    """The exact delay-free cost in (z, w, u): ``y(k + m) = C A^m z + C Phi_w w + E u``.
+
+    ``Phi_w = sum_{i=0}^{m-1} A^{m-1-i} D_w G^i`` (docs/derivation.md s. 3.3).
+    """
+    A, B, C, E = system.A, system.B, system.plant.C, system.plant.E
+    Dw, G, Q = system.Dw, system.exo.G, system.weights.Q
+    m = system.m_ca
+    Ap = _powers(A, -m, m)
+    Phi = np.zeros_like(Dw)
+    Gi = np.eye(G.shape[0])
+    for i in range(m):
+        Phi = Phi + Ap[m - 1 - i] @ Dw @ Gi
+        Gi = Gi @ G
+    Cz, Cw = C @ Ap[m], C @ Phi
+    return {
+        "B_bar": Ap[-m] @ B,
+        "Cz": Cz,
+        "Cw": Cw,
+        "Qss": Cz.T @ Q @ Cz,
+        "S": Cz.T @ Q @ E,
+        "Nsw": Cz.T @ Q @ Cw,
+        "Swu": Cw.T @ Q @ E,
+        "R": system.weights.R * np.eye(1) + E.T @ Q @ E,
+    }
+
+
+def _design_exact_z(system: NetworkedSystem, predictor: Predictor) -> Design:
+    w = exact_z_weights(system)
+    sol = solve_lq_exosystem(
+        system.A, w["B_bar"], system.Dw, system.exo.G, w["Qss"], w["S"], w["Nsw"], w["Swu"], w["R"]
+    )
+    law = ControlLaw(
+        name="exact_z",
+        Kx=sol.K[0].copy(),
+        Ku=_z_law_history(system, sol.K),
+        Kw=sol.Kw[0].copy(),
+        predictor=predictor,
+        m_sc=system.m_sc,
+        m_ca=system.m_ca,
+    )
+    return Design(law=law, solution=sol, system=system, extras=w)
+
+
+def _design_exact_augmented(system: NetworkedSystem, predictor: Predictor) -> Design:
+    """State (x(k), u(k-m), ..., u(k-1)); y(k) = C x(k) + E u(k-m)."""
+    A, B, C, E = system.A, system.B, system.plant.C, system.plant.E
+    Dw, G, Q, R = system.Dw, system.exo.G, system.weights.Q, system.weights.R
+    m, q = system.m_ca, system.exo.G.shape[0]
+    n = 4 + m
+    if m == 0:
+        As, Bs, Dws = A, B, Dw
+        Cy, Ey = C, E
+    else:
+        As = np.zeros((n, n))
+        As[:4, :4] = A
+        As[:4, 4:5] = B  # x(k+1) gets B u(k - m) = B h_1
+        As[4:-1, 5:] = np.eye(m - 1)  # h shifts towards the oldest slot
+        Bs = np.zeros((n, 1))
+        Bs[-1, 0] = 1.0  # h_m(k+1) = u(k)
+        Dws = np.vstack([Dw, np.zeros((m, q))])
+        Cy = np.hstack([C, E, np.zeros((3, m - 1))])
+        Ey = np.zeros((3, 1))
+    sol = solve_lq_exosystem(
+        As,
+        Bs,
+        Dws,
+        G,
+        Cy.T @ Q @ Cy,
+        Cy.T @ Q @ Ey,
+        np.zeros((n, q)),
+        np.zeros((q, 1)),
+        R * np.eye(1) + Ey.T @ Q @ Ey,
+    )
+    H = history_length(system)
+    Ku = np.zeros(H)
+    for j in range(1, m + 1):  # h_j = u(k - m - 1 + j): lag m + 1 - j
+        Ku[m + 1 - j - 1] = sol.K[0, 4 + j - 1]
+    law = ControlLaw(
+        name="exact",
+        Kx=sol.K[0, :4].copy(),
+        Ku=Ku,
+        Kw=sol.Kw[0].copy(),
+        predictor=predictor,
+        m_sc=system.m_sc,
+        m_ca=system.m_ca,
+    )
+    return Design(law=law, solution=sol, system=system)
+
+
+def _design_lqr(system: NetworkedSystem) -> Design:
+    free = NetworkedSystem(
+        plant=system.plant,
+        exo=system.exo,
+        m_sc=0,
+        m_ca=0,
+        weights=system.weights,
+        coupling=system.coupling,
+    )
+    d = _design_exact_z(free, Predictor.NONE)
+    law = ControlLaw(
+        name="lqr",
+        Kx=d.law.Kx,
+        Ku=np.zeros(history_length(system)),
+        Kw=d.law.Kw,
+        predictor=Predictor.NONE,
+        m_sc=system.m_sc,
+        m_ca=system.m_ca,
+    )
+    return Design(law=law, solution=d.solution, system=system)
+
+
+def _design_passive(system: NetworkedSystem) -> Design:
+    law = ControlLaw(
+        name="passive",
+        Kx=np.zeros(4),
+        Ku=np.zeros(history_length(system)),
+        Kw=np.zeros(system.exo.G.shape[0]),
+        predictor=Predictor.NONE,
+        m_sc=system.m_sc,
+        m_ca=system.m_ca,
+    )
+    return Design(law=law, solution=None, system=system)
+
+
+#: Controller names understood by :func:`design` (and the CLI's ``--controller``).
+DESIGNS = ("paper", "paper_ts", "exact", "exact_z", "lqr", "passive")
+
+
+def design(system: NetworkedSystem, controller: str = "paper") -> Design:
+    """Design ``controller`` (one of :data:`DESIGNS`) for ``system``."""
+    if controller == "paper":
+        return _design_paper(system, Predictor.NOMINAL_AGE)
+    if controller == "paper_ts":
+        return _design_paper(system, Predictor.TIMESTAMP)
+    if controller == "exact":
+        return _design_exact_augmented(system, Predictor.TIMESTAMP)
+    if controller == "exact_z":
+        return _design_exact_z(system, Predictor.TIMESTAMP)
+    if controller == "lqr":
+        return _design_lqr(system)
+    if controller == "passive":
+        return _design_passive(system)
+    raise ParameterError(f"controller must be one of {', '.join(DESIGNS)}, got {controller!r}")

@@ -1,0 +1,15 @@
+"""Type aliases shared across netsusp_core."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
+AnyArray = npt.NDArray[Any]
+
+__all__ = ["FloatArray", "BoolArray", "IntArray", "AnyArray"]

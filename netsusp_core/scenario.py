@@ -1,0 +1,356 @@
+"""Scenarios: one validated description of a run, from a TOML file or a dict.
+
+A scenario fixes the plant reading, the road, the sample period, both channels, the
+controller, the seed and the duration.  Validation happens before anything runs;
+every error names the key and the reason (:class:`ScenarioError`, a ValueError).
+
+Example (``scenarios/table2_a.toml``)::
+
+    name = "table2_a"
+    seed = 1
+    duration_s = 20.0
+    sample_period_s = 0.1
+    controller = "paper"
+
+    [road]
+    gd0 = 64e-6          # or: class = "B"
+    velocity = 20.0
+
+    [sensor_to_controller]
+    delay_bound_s = 0.2
+    delivery_probability = 0.98
+
+    [controller_to_actuator]
+    delay_bound_s = 0.4
+    delivery_probability = 0.95
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from netsusp_core.channels import ChannelModel, GilbertElliott, Outage, check_delay_bound
+from netsusp_core.design import (
+    DESIGNS,
+    CostWeights,
+    Design,
+    NetworkedSystem,
+    RoadCoupling,
+    design,
+)
+from netsusp_core.errors import NetsuspError, ScenarioError
+from netsusp_core.plant import MassReading, QuarterCarParameters, discretise
+from netsusp_core.road import ISO_8608_CLASSES, RoadParameters, exosystem
+from netsusp_core.simulator import LoopSpec
+
+__all__ = [
+    "Scenario",
+    "ChannelSpec",
+    "scenario_from_dict",
+    "scenario_from_toml",
+    "load_scenario",
+    "MODES",
+    "ROAD_INFORMATION",
+]
+
+MODES = ("lockstep", "realtime")
+ROAD_INFORMATION = ("paper", "observer")
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """A channel as the scenario gives it: the model plus realtime delay settings."""
+
+    model: ChannelModel
+    #: In realtime mode an on-time frame is held back ``tau * T`` plus up to this jitter.
+    realtime_jitter_ms: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything one run needs; build the engine objects with :meth:`loop_spec`."""
+
+    name: str
+    seed: int
+    duration_s: float
+    sample_period_s: float
+    controller: str
+    mode: str
+    road_information: str
+    plant: QuarterCarParameters
+    road: RoadParameters
+    coupling: RoadCoupling
+    weights: CostWeights
+    sensor_to_controller: ChannelSpec
+    controller_to_actuator: ChannelSpec
+    description: str = ""
+    seeds: int = 1
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_ticks(self) -> int:
+        return max(1, round(self.duration_s / self.sample_period_s))
+
+    @property
+    def m_sc(self) -> int:
+        return self.sensor_to_controller.model.delay_bound_samples
+
+    @property
+    def m_ca(self) -> int:
+        return self.controller_to_actuator.model.delay_bound_samples
+
+    def system(self) -> NetworkedSystem:
+        T = self.sample_period_s
+        return NetworkedSystem(
+            plant=discretise(T, self.plant),
+            exo=exosystem(T, self.road, self.plant),
+            m_sc=self.m_sc,
+            m_ca=self.m_ca,
+            weights=self.weights,
+            coupling=self.coupling,
+        )
+
+    def loop_spec(self, system: NetworkedSystem | None = None) -> LoopSpec:
+        return LoopSpec(
+            system=system or self.system(),
+            sensor_to_controller=self.sensor_to_controller.model,
+            controller_to_actuator=self.controller_to_actuator.model,
+            n_ticks=self.n_ticks,
+        )
+
+    def design(self, system: NetworkedSystem | None = None) -> Design:
+        return design(system or self.system(), self.controller)
+
+    def with_controller(self, controller: str) -> Scenario:
+        if controller not in DESIGNS:
+            raise ScenarioError(f"controller: must be one of {', '.join(DESIGNS)}, got {controller!r}")
+        return replace(self, controller=controller)
+
+
+_TOP_KEYS = {
+    "name", "description", "seed", "seeds", "duration_s", "sample_period_s", "controller",
+    "mode", "road_information", "road", "plant", "weights", "sensor_to_controller",
+    "controller_to_actuator", "realtime", "nodes",
+}
+_CHANNEL_KEYS = {
+    "delay_bound_s", "delay_bound_samples", "delivery_probability", "loss_model",
+    "gilbert_elliott", "late_probability", "corruption_probability",
+    "duplicate_probability", "outages", "realtime_jitter_ms",
+}
+
+
+def _check_keys(section: str, d: Mapping[str, Any], allowed: set[str]) -> None:
+    for key in d:
+        if key not in allowed:
+            where = f"{section}.{key}" if section else key
+            raise ScenarioError(
+                f"{where}: unknown key (allowed: {', '.join(sorted(allowed))})"
+            )
+
+
+def _number(section: str, d: Mapping[str, Any], key: str, default: float | None) -> float:
+    where = f"{section}.{key}" if section else key
+    if key not in d:
+        if default is None:
+            raise ScenarioError(f"{where}: required key is missing")
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(f"{where}: must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _channel(section: str, d: Any, T: float) -> ChannelSpec:
+    if not isinstance(d, Mapping):
+        raise ScenarioError(f"{section}: must be a table, got {type(d).__name__}")
+    _check_keys(section, d, _CHANNEL_KEYS)
+    try:
+        if "delay_bound_samples" in d and "delay_bound_s" in d:
+            raise ScenarioError(f"{section}: give delay_bound_s or delay_bound_samples, not both")
+        if "delay_bound_samples" in d:
+            m = check_delay_bound(f"{section}.delay_bound_samples", d["delay_bound_samples"])
+        else:
+            m = check_delay_bound(
+                f"{section}.delay_bound_s", _number(section, d, "delay_bound_s", 0.0), T
+            )
+        loss_model = d.get("loss_model", "bernoulli")
+        burst = None
+        if loss_model == "gilbert_elliott":
+            ge = d.get("gilbert_elliott")
+            if not isinstance(ge, Mapping):
+                raise ScenarioError(
+                    f"{section}.gilbert_elliott: required table when loss_model = 'gilbert_elliott'"
+                )
+            _check_keys(
+                f"{section}.gilbert_elliott", ge,
+                {"p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad"},
+            )
+            burst = GilbertElliott(
+                p_good_to_bad=_number(f"{section}.gilbert_elliott", ge, "p_good_to_bad", None),
+                p_bad_to_good=_number(f"{section}.gilbert_elliott", ge, "p_bad_to_good", None),
+                loss_good=_number(f"{section}.gilbert_elliott", ge, "loss_good", 0.0),
+                loss_bad=_number(f"{section}.gilbert_elliott", ge, "loss_bad", 1.0),
+            )
+        elif loss_model != "bernoulli":
+            raise ScenarioError(
+                f"{section}.loss_model: must be 'bernoulli' or 'gilbert_elliott', got {loss_model!r}"
+            )
+        outages = []
+        raw_outages = d.get("outages", [])
+        if not isinstance(raw_outages, list):
+            raise ScenarioError(f"{section}.outages: must be a list of {{start_s, end_s}} tables")
+        for i, o in enumerate(raw_outages):
+            if not isinstance(o, Mapping):
+                raise ScenarioError(f"{section}.outages[{i}]: must be a table {{start_s, end_s}}")
+            _check_keys(f"{section}.outages[{i}]", o, {"start_s", "end_s"})
+            outages.append(
+                Outage(
+                    _number(f"{section}.outages[{i}]", o, "start_s", None),
+                    _number(f"{section}.outages[{i}]", o, "end_s", None),
+                )
+            )
+        model = ChannelModel(
+            delay_bound_samples=m,
+            delivery_probability=_number(section, d, "delivery_probability", 1.0),
+            burst=burst,
+            late_probability=_number(section, d, "late_probability", 0.0),
+            corruption_probability=_number(section, d, "corruption_probability", 0.0),
+            duplicate_probability=_number(section, d, "duplicate_probability", 0.0),
+            outages=tuple(outages),
+        )
+        jitter = _number(section, d, "realtime_jitter_ms", 0.0)
+        if jitter < 0:
+            raise ScenarioError(f"{section}.realtime_jitter_ms: must be >= 0, got {jitter}")
+    except ScenarioError:
+        raise
+    except NetsuspError as exc:
+        raise ScenarioError(f"{section}: {exc}") from exc
+    return ChannelSpec(model=model, realtime_jitter_ms=jitter)
+
+
+def scenario_from_dict(d: Mapping[str, Any], *, default_name: str = "scenario") -> Scenario:
+    """Validate a scenario mapping (as parsed from TOML)."""
+    if not isinstance(d, Mapping):
+        raise ScenarioError(f"scenario: must be a table, got {type(d).__name__}")
+    _check_keys("", d, _TOP_KEYS)
+    T = _number("", d, "sample_period_s", 0.1)
+    if T <= 0:
+        raise ScenarioError(f"sample_period_s: must be > 0, got {T}")
+    duration = _number("", d, "duration_s", 20.0)
+    if duration < T:
+        raise ScenarioError(f"duration_s: must be >= sample_period_s={T}, got {duration}")
+    seed = d.get("seed", 1)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"seed: must be a whole number >= 0, got {seed!r}")
+    seeds = d.get("seeds", 1)
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ScenarioError(f"seeds: must be a whole number >= 1, got {seeds!r}")
+    controller = d.get("controller", "paper")
+    if controller not in DESIGNS:
+        raise ScenarioError(f"controller: must be one of {', '.join(DESIGNS)}, got {controller!r}")
+    mode = d.get("mode", "lockstep")
+    if mode not in MODES:
+        raise ScenarioError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    info = d.get("road_information", "paper")
+    if info not in ROAD_INFORMATION:
+        raise ScenarioError(
+            f"road_information: must be one of {', '.join(ROAD_INFORMATION)}, got {info!r}"
+        )
+    try:
+        plant_d = d.get("plant", {})
+        _check_keys("plant", plant_d, {"mass_reading", "gravity"})
+        reading = plant_d.get("mass_reading", "weight")
+        try:
+            mass_reading = MassReading(reading)
+        except ValueError:
+            raise ScenarioError(
+                f"plant.mass_reading: must be 'weight' or 'kilograms', got {reading!r}"
+            ) from None
+        plant = QuarterCarParameters(
+            mass_reading=mass_reading, gravity=_number("plant", plant_d, "gravity", 9.8)
+        )
+        road_d = d.get("road", {})
+        _check_keys("road", road_d, {"class", "gd0", "velocity", "length", "coupling"})
+        if "class" in road_d and "gd0" in road_d:
+            raise ScenarioError("road: give class or gd0, not both")
+        if "class" in road_d:
+            cls = str(road_d["class"]).upper()
+            if cls not in ISO_8608_CLASSES:
+                raise ScenarioError(
+                    f"road.class: must be one of {', '.join(ISO_8608_CLASSES)}, got {road_d['class']!r}"
+                )
+            gd0 = ISO_8608_CLASSES[cls]
+        else:
+            gd0 = _number("road", road_d, "gd0", 64e-6)
+        road = RoadParameters(
+            gd0=gd0,
+            velocity=_number("road", road_d, "velocity", 20.0),
+            length=_number("road", road_d, "length", 400.0),
+        )
+        coupling_s = road_d.get("coupling", "zoh")
+        try:
+            coupling = RoadCoupling(coupling_s)
+        except ValueError:
+            raise ScenarioError(
+                f"road.coupling: must be 'zoh' or 'continuous', got {coupling_s!r}"
+            ) from None
+        w_d = d.get("weights", {})
+        _check_keys("weights", w_d, {"q1", "q2", "q3", "R"})
+        weights = CostWeights(
+            q1=_number("weights", w_d, "q1", 8e7),
+            q2=_number("weights", w_d, "q2", 1.5e7),
+            q3=_number("weights", w_d, "q3", 2e7),
+            R=_number("weights", w_d, "R", 212.05),
+        )
+    except ScenarioError:
+        raise
+    except NetsuspError as exc:
+        raise ScenarioError(str(exc)) from exc
+    sc = _channel("sensor_to_controller", d.get("sensor_to_controller", {}), T)
+    ca = _channel("controller_to_actuator", d.get("controller_to_actuator", {}), T)
+    extra = {k: d[k] for k in ("realtime", "nodes") if k in d}
+    return Scenario(
+        name=str(d.get("name", default_name)),
+        description=str(d.get("description", "")),
+        seed=seed,
+        seeds=seeds,
+        duration_s=duration,
+        sample_period_s=T,
+        controller=controller,
+        mode=mode,
+        road_information=info,
+        plant=plant,
+        road=road,
+        coupling=coupling,
+        weights=weights,
+        sensor_to_controller=sc,
+        controller_to_actuator=ca,
+        extra=extra,
+    )
+
+
+def scenario_from_toml(text: str, *, default_name: str = "scenario") -> Scenario:
+    """Parse and validate TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario is not valid TOML: {exc}") from exc
+    return scenario_from_dict(data, default_name=default_name)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file (errors name the file and the key)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read scenario file ({exc.strerror})") from exc
+    try:
+        return scenario_from_toml(text, default_name=p.stem)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{p}: {exc}") from exc

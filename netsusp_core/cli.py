@@ -100,8 +100,8 @@ def tables_markdown(result: dict[str, Any]) -> str:
             lines.append("|---|---|---|---|---|---|---|---|")
             ol, olp = tab["open_loop"]["ours"], tab["open_loop"]["paper"]
             lines.append(
-                f"| open loop | - | {_fmt(ol['sma'])} ({olp['sma']}) | {_fmt(ol["sd"], 4)} ({olp["sd"]})"
-                f" | {_fmt(ol["td"], 4)} ({olp["td"]}) | - | {_fmt_j(ol['j'])} ({_fmt_j(olp['j'])}) | - |"
+                f"| open loop | - | {_fmt(ol['sma'])} ({olp['sma']}) | {_fmt(ol['sd'], 4)} ({olp['sd']})"
+                f" | {_fmt(ol['td'], 4)} ({olp['td']}) | - | {_fmt_j(ol['j'])} ({_fmt_j(olp['j'])}) | - |"
             )
             for row in tab["rows"]:
                 q, p = row["quadruple"], row["paper"]
@@ -112,7 +112,7 @@ def tables_markdown(result: dict[str, Any]) -> str:
                     continue
                 lines.append(
                     f"| {label} | {c['pds']:.1f} ({p['pds']}) | {_fmt(c['sma'])} ({p['sma']})"
-                    f" | {_fmt(c["sd"], 4)} ({p["sd"]}) | {_fmt(c["td"], 4)} ({p["td"]})"
+                    f" | {_fmt(c['sd'], 4)} ({p['sd']}) | {_fmt(c['td'], 4)} ({p['td']})"
                     f" | {_fmt(c['u_rms'], 1)} ({p['u_rms']}) | {_fmt_j(c['j'])} ({_fmt_j(p['j'])})"
                     f" | {c['rho_nominal']:.4f} / {c['rho_ms']:.4f} |"
                 )

@@ -91,10 +91,10 @@ def summarise(per_seed: list[RunMetrics]) -> tuple[RunMetrics, RunMetrics]:
         raise ParameterError("summarise needs at least one run, got 0")
     fields = list(per_seed[0].as_dict())
     arr = np.array([[getattr(m, f) for f in fields] for m in per_seed], dtype=np.float64)
-    bad = ~np.isfinite(arr)
-    arr_clean = np.where(bad, np.inf, arr)
-    mean = np.where(bad.any(axis=0), np.inf, arr_clean.mean(axis=0) if len(arr) else 0.0)
-    std = np.where(bad.any(axis=0), np.inf, arr_clean.std(axis=0))
+    bad = ~np.isfinite(arr).all(axis=0)
+    clean = np.where(np.isfinite(arr), arr, 0.0)
+    mean = np.where(bad, np.inf, clean.mean(axis=0))
+    std = np.where(bad, np.inf, clean.std(axis=0))
     return (
         RunMetrics(**{f: float(v) for f, v in zip(fields, mean, strict=True)}),
         RunMetrics(**{f: float(v) for f, v in zip(fields, std, strict=True)}),

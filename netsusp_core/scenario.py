@@ -208,12 +208,17 @@ def _channel(section: str, d: Any, T: float) -> ChannelSpec:
             if not isinstance(o, Mapping):
                 raise ScenarioError(f"{section}.outages[{i}]: must be a table {{start_s, end_s}}")
             _check_keys(f"{section}.outages[{i}]", o, {"start_s", "end_s"})
-            outages.append(
-                Outage(
-                    _number(f"{section}.outages[{i}]", o, "start_s", None),
-                    _number(f"{section}.outages[{i}]", o, "end_s", None),
+            try:
+                outages.append(
+                    Outage(
+                        _number(f"{section}.outages[{i}]", o, "start_s", None),
+                        _number(f"{section}.outages[{i}]", o, "end_s", None),
+                    )
                 )
-            )
+            except ScenarioError:
+                raise
+            except NetsuspError as exc:
+                raise ScenarioError(f"{section}.outages[{i}]: {exc}") from exc
         model = ChannelModel(
             delay_bound_samples=m,
             delivery_probability=_number(section, d, "delivery_probability", 1.0),

@@ -1,0 +1,64 @@
+"""Scenario files: the shipped ones load, the broken ones are refused naming the key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from netsusp_core.errors import ScenarioError
+from netsusp_core.experiments import load_paper_tables
+from netsusp_core.scenario import load_scenario
+
+ROOT = Path(__file__).parent.parent
+BROKEN = Path(__file__).parent / "data" / "scenarios"
+
+EXPECTED = {
+    "unknown_key.toml": "sampel_period_s",
+    "delta_out_of_range.toml": "delivery_probability",
+    "delay_not_whole.toml": "controller_to_actuator.delay_bound_s",
+    "bad_controller.toml": "controller",
+    "not_toml.toml": "not valid TOML",
+    "ge_missing.toml": "gilbert_elliott",
+    "negative_T.toml": "sample_period_s",
+    "bad_road_class.toml": "road.class",
+    "negative_delay.toml": "sensor_to_controller.delay_bound_s",
+    "bad_outage.toml": "outages",
+}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_broken_scenarios_name_the_key(name: str) -> None:
+    with pytest.raises(ScenarioError, match=EXPECTED[name]) as info:
+        load_scenario(BROKEN / name)
+    assert name in str(info.value) and isinstance(info.value, ValueError)
+
+
+def test_every_broken_file_is_covered() -> None:
+    assert {p.name for p in BROKEN.glob("*.toml")} == set(EXPECTED)
+
+
+def test_table_scenarios_match_the_paper() -> None:
+    paper = load_paper_tables()
+    for tab in paper["tables"]:
+        for letter, row in zip("abcdefgh", tab["rows"], strict=True):
+            sc = load_scenario(ROOT / "scenarios" / f"table{tab['table']}_{letter}.toml")
+            assert sc.road.gd0 == tab["gd0"]
+            assert (sc.m_sc, sc.m_ca) == (round(row["m_sc_s"] * 10), round(row["m_ca_s"] * 10))
+            assert sc.sensor_to_controller.model.delivery_probability == row["delta_sc"]
+            assert sc.controller_to_actuator.model.delivery_probability == row["delta_ca"]
+            assert sc.n_ticks == 200
+
+
+def test_all_shipped_scenarios_load_and_build() -> None:
+    files = sorted((ROOT / "scenarios").glob("*.toml"))
+    assert len(files) >= 26
+    for f in files:
+        sc = load_scenario(f)
+        spec = sc.loop_spec()
+        assert spec.n_ticks == sc.n_ticks
+
+
+def test_missing_file() -> None:
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(BROKEN / "does_not_exist.toml")

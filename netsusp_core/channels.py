@@ -204,9 +204,9 @@ class ChannelRealisation:
         return out
 
 
-def _draw_one(model: ChannelModel, rng: np.random.Generator, n: int, T: float) -> tuple[
-    BoolArray, IntArray, BoolArray, BoolArray, BoolArray, BoolArray
-]:
+def _draw_one(
+    model: ChannelModel, rng: np.random.Generator, n: int, T: float
+) -> tuple[BoolArray, IntArray, BoolArray, BoolArray, BoolArray, BoolArray]:
     m = int(model.delay_bound_samples)
     width = max(m, 1)
     # Fixed draw order (the fault-injector node draws with this same function); a
@@ -220,9 +220,7 @@ def _draw_one(model: ChannelModel, rng: np.random.Generator, n: int, T: float) -
         rng.integers(width, 2 * width + 1, size=n) if late.any() else np.zeros(n, dtype=np.int64)
     )
     corrupted = (
-        rng.random(n) < model.corruption_probability
-        if model.corruption_probability > 0
-        else zeros
+        rng.random(n) < model.corruption_probability if model.corruption_probability > 0 else zeros
     )
     duplicated = (
         rng.random(n) < model.duplicate_probability if model.duplicate_probability > 0 else zeros
@@ -270,9 +268,12 @@ def sample_channels(
     if n_samples < 1:
         raise ParameterError(f"n_samples must be >= 1, got {n_samples!r}")
     parts = [_draw_one(model, rng, n_samples, T) for rng in rngs]
-    delivered, delay, late, corrupted, duplicated, in_outage = (
-        np.stack([p[i] for p in parts]) for i in range(6)
-    )
+    delivered: BoolArray = np.stack([p[0] for p in parts])
+    delay: IntArray = np.stack([p[1] for p in parts])
+    late: BoolArray = np.stack([p[2] for p in parts])
+    corrupted: BoolArray = np.stack([p[3] for p in parts])
+    duplicated: BoolArray = np.stack([p[4] for p in parts])
+    in_outage: BoolArray = np.stack([p[5] for p in parts])
     width = max(int(model.delay_bound_samples), 1)
     usable = delivered & ~corrupted & ~in_outage & (delay < width)
     return ChannelRealisation(

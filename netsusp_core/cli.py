@@ -150,10 +150,13 @@ def _cmd_tables(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     md = tables_markdown(result)
     (out / "tables.md").write_text(md, encoding="utf-8")
-    (out / "tables.json").write_text(json.dumps(result, indent=1, allow_nan=False, default=_json_default), encoding="utf-8")
+    (out / "tables.json").write_text(
+        json.dumps(result, indent=1, allow_nan=False, default=_json_default), encoding="utf-8"
+    )
     sys.stdout.write(md)
-    sys.stdout.write(f"\nwrote {out / 'tables.md'} and {out / 'tables.json'}"
-                     f" in {result['wall_time_s']:.1f} s\n")
+    sys.stdout.write(
+        f"\nwrote {out / 'tables.md'} and {out / 'tables.json'} in {result['wall_time_s']:.1f} s\n"
+    )
     return 0
 
 
@@ -163,25 +166,46 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def _build_from_flags(args: argparse.Namespace) -> tuple[NetworkedSystem, ChannelModel, ChannelModel, int, str]:
+def _build_from_flags(
+    args: argparse.Namespace,
+) -> tuple[NetworkedSystem, ChannelModel, ChannelModel, int, str]:
     if args.scenario:
         sc = load_scenario(args.scenario)
         if args.controller:
             sc = sc.with_controller(args.controller)
         system = sc.system()
-        return (system, sc.sensor_to_controller.model, sc.controller_to_actuator.model,
-                sc.n_ticks, sc.controller)
+        return (
+            system,
+            sc.sensor_to_controller.model,
+            sc.controller_to_actuator.model,
+            sc.n_ticks,
+            sc.controller,
+        )
     T = args.T
     params = QuarterCarParameters(mass_reading=MassReading(args.mass_reading))
-    road = RoadParameters.for_class(args.road) if args.road.upper() in ISO_8608_CLASSES else RoadParameters(gd0=float(args.road))
+    road = (
+        RoadParameters.for_class(args.road)
+        if args.road.upper() in ISO_8608_CLASSES
+        else RoadParameters(gd0=float(args.road))
+    )
     road = RoadParameters(gd0=road.gd0, velocity=args.velocity)
     m_sc = check_delay_bound("--msc", args.msc, T)
     m_ca = check_delay_bound("--mca", args.mca, T)
-    system = NetworkedSystem(discretise(T, params), exosystem(T, road, params), m_sc, m_ca,
-                             coupling=RoadCoupling(args.coupling))
+    system = NetworkedSystem(
+        discretise(T, params),
+        exosystem(T, road, params),
+        m_sc,
+        m_ca,
+        coupling=RoadCoupling(args.coupling),
+    )
     n_ticks = max(1, round(args.duration / T))
-    return (system, ChannelModel(m_sc, args.dsc), ChannelModel(m_ca, args.dca), n_ticks,
-            args.controller or "paper")
+    return (
+        system,
+        ChannelModel(m_sc, args.dsc),
+        ChannelModel(m_ca, args.dca),
+        n_ticks,
+        args.controller or "paper",
+    )
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -192,37 +216,75 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     res = simulate(spec, d.law, realisation=real)
     free = NetworkedSystem(system.plant, system.exo, 0, 0, system.weights, system.coupling)
     spec0 = LoopSpec(free, ChannelModel(0), ChannelModel(0), n_ticks)
-    res0 = simulate(spec0, design(free, "passive").law, realisation=draw_realisation(spec0, [args.seed]))
+    res0 = simulate(
+        spec0, design(free, "passive").law, realisation=draw_realisation(spec0, [args.seed])
+    )
     T = system.plant.T
-    t = np.arange(n_ticks) * T
-    out = Path(args.out) if args.out else Path("results") / (
-        f"simulate-{controller}-msc{system.m_sc}-mca{system.m_ca}-seed{args.seed}"
+    t = np.arange(n_ticks, dtype=np.float64) * T
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("results")
+        / (f"simulate-{controller}-msc{system.m_sc}-mca{system.m_ca}-seed{args.seed}")
     )
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "timeseries.csv"
     with csv_path.open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        w.writerow(["t_s", "sma_m_s2", "sd_m", "td_m", "u_command_n", "u_applied_n",
-                    "sma_open_m_s2", "sd_open_m", "td_open_m", "sc_usable", "ca_usable"])
+        w.writerow(
+            [
+                "t_s",
+                "sma_m_s2",
+                "sd_m",
+                "td_m",
+                "u_command_n",
+                "u_applied_n",
+                "sma_open_m_s2",
+                "sd_open_m",
+                "td_open_m",
+                "sc_usable",
+                "ca_usable",
+            ]
+        )
         for k in range(n_ticks):
-            w.writerow([f"{t[k]:.6f}", *(f"{v:.9g}" for v in res.y[0, k]),
-                        f"{res.u_command[0, k]:.9g}", f"{res.u_applied[0, k]:.9g}",
-                        *(f"{v:.9g}" for v in res0.y[0, k]),
-                        int(res.usable_sc[0, k]), int(res.usable_ca[0, k])])
+            w.writerow(
+                [
+                    f"{t[k]:.6f}",
+                    *(f"{v:.9g}" for v in res.y[0, k]),
+                    f"{res.u_command[0, k]:.9g}",
+                    f"{res.u_applied[0, k]:.9g}",
+                    *(f"{v:.9g}" for v in res0.y[0, k]),
+                    int(res.usable_sc[0, k]),
+                    int(res.usable_ca[0, k]),
+                ]
+            )
     from netsusp_core.plots import plot_comparison
 
-    closed = {"sma": res.y[0, :, 0], "sd": res.y[0, :, 1], "td": res.y[0, :, 2], "u": res.u_applied[0]}
+    closed = {
+        "sma": res.y[0, :, 0],
+        "sd": res.y[0, :, 1],
+        "td": res.y[0, :, 2],
+        "u": res.u_applied[0],
+    }
     openl = {"sma": res0.y[0, :, 0], "sd": res0.y[0, :, 1], "td": res0.y[0, :, 2]}
-    title = (f"{controller}: m_sc={system.m_sc * T:g}s m_ca={system.m_ca * T:g}s "
-             f"d_sc={sc.delivery_probability:g} d_ca={ca.delivery_probability:g} "
-             f"G_d={system.exo.road.gd0:g} seed={args.seed}")
+    title = (
+        f"{controller}: m_sc={system.m_sc * T:g}s m_ca={system.m_ca * T:g}s "
+        f"d_sc={sc.delivery_probability:g} d_ca={ca.delivery_probability:g} "
+        f"G_d={system.exo.road.gd0:g} seed={args.seed}"
+    )
     pngs = plot_comparison(out, t, closed, openl, title)
     m, _ = summarise(res.metrics(system.weights))
     m0, _ = summarise(res0.metrics(system.weights))
     sys.stdout.write(f"{title}\n")
-    sys.stdout.write(f"{'':12s} {'PDS':>6s} {'SMA':>9s} {'SD':>9s} {'TD':>9s} {'u':>9s} {'J':>11s}\n")
-    sys.stdout.write(f"{'open loop':12s} {'-':>6s} {m0.sma:9.4f} {m0.sd:9.5f} {m0.td:9.5f} {'-':>9s} {m0.j:11.4g}\n")
-    sys.stdout.write(f"{controller:12s} {m.pds:6.0f} {m.sma:9.4f} {m.sd:9.5f} {m.td:9.5f} {m.u_rms:9.2f} {m.j:11.4g}\n")
+    sys.stdout.write(
+        f"{'':12s} {'PDS':>6s} {'SMA':>9s} {'SD':>9s} {'TD':>9s} {'u':>9s} {'J':>11s}\n"
+    )
+    sys.stdout.write(
+        f"{'open loop':12s} {'-':>6s} {m0.sma:9.4f} {m0.sd:9.5f} {m0.td:9.5f} {'-':>9s} {m0.j:11.4g}\n"
+    )
+    sys.stdout.write(
+        f"{controller:12s} {m.pds:6.0f} {m.sma:9.4f} {m.sd:9.5f} {m.td:9.5f} {m.u_rms:9.2f} {m.j:11.4g}\n"
+    )
     sys.stdout.write(f"wrote {csv_path} and {', '.join(p.name for p in pngs)} in {out}\n")
     return 0
 
@@ -235,34 +297,48 @@ def _cmd_design(args: argparse.Namespace) -> int:
     law = d.law
     np.set_printoptions(precision=6, suppress=False, linewidth=110)
     w = sys.stdout.write
-    w(f"controller {controller}  m_sc={system.m_sc} m_ca={system.m_ca} samples  T={system.plant.T} s"
-      f"  p={system.exo.p} cosines  design time {dt * 1e3:.1f} ms\n")
+    w(
+        f"controller {controller}  m_sc={system.m_sc} m_ca={system.m_ca} samples  T={system.plant.T} s"
+        f"  p={system.exo.p} cosines  design time {dt * 1e3:.1f} ms\n"
+    )
     w(f"Kx  [N per (m, m, m/s, m/s)] = {law.Kx}\n")
     w(f"Ku  (lags 1..{law.history_length}) = {law.Ku}\n")
     w(f"|Kw|_2 = {np.linalg.norm(law.Kw):.6g}  (exosystem feedforward, {law.Kw.size} entries)\n")
     if d.solution is not None:
         s = d.solution
-        w(f"Riccati residual (rel) = {s.riccati_residual:.3e}   Stein residual (rel) = {s.stein_residual:.3e}\n")
+        w(
+            f"Riccati residual (rel) = {s.riccati_residual:.3e}   Stein residual (rel) = {s.stein_residual:.3e}\n"
+        )
         w(f"R + B'PB = {s.effective_r:.6g}   rho(A - B K) = {s.closed_loop_radius:.6f}\n")
     if controller in ("paper", "paper_ts"):
         pw = paper_weights(system)
-        w(f"R_tilde = R + R_tilde_1 = {pw.R_tilde[0, 0]:.6g}  (R_tilde_1 = {pw.R1[0, 0]:.6g}; "
-          f"{'indefinite: allowed, R + B_bar P B_bar > 0 checked' if pw.R_tilde[0, 0] <= 0 else 'positive'})\n")
+        w(
+            f"R_tilde = R + R_tilde_1 = {pw.R_tilde[0, 0]:.6g}  (R_tilde_1 = {pw.R1[0, 0]:.6g}; "
+            f"{'indefinite: allowed, R + B_bar P B_bar > 0 checked' if pw.R_tilde[0, 0] <= 0 else 'positive'})\n"
+        )
     st = stability_report(system, law, sc.effective_delivery, ca.effective_delivery)
-    w(f"rho nominal = {st.rho_nominal:.6f}   rho mean-square (d_sc'={st.usable_sc:g}, d_ca'={st.usable_ca:g})"
-      f" = {st.rho_mean_square:.6f}   -> {'MS-stable' if st.mean_square_stable else 'NOT MS-stable'}\n")
+    w(
+        f"rho nominal = {st.rho_nominal:.6f}   rho mean-square (d_sc'={st.usable_sc:g}, d_ca'={st.usable_ca:g})"
+        f" = {st.rho_mean_square:.6f}   -> {'MS-stable' if st.mean_square_stable else 'NOT MS-stable'}\n"
+    )
     return 0
 
 
 def _add_system_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="a scenario TOML file (overrides the flags below)")
-    p.add_argument("--road", default="B", help="ISO 8608 class A..H or G_d(Omega_0) in m^3 (default B = 64e-6)")
+    p.add_argument(
+        "--road", default="B", help="ISO 8608 class A..H or G_d(Omega_0) in m^3 (default B = 64e-6)"
+    )
     p.add_argument("--velocity", type=float, default=20.0, help="vehicle speed v0 [m/s]")
     p.add_argument("--T", type=float, default=0.1, help="sample period [s]")
     p.add_argument("--msc", type=float, default=0.3, help="sensor-to-controller delay bound [s]")
     p.add_argument("--mca", type=float, default=0.6, help="controller-to-actuator delay bound [s]")
-    p.add_argument("--dsc", type=float, default=0.87, help="sensor-to-controller delivery probability")
-    p.add_argument("--dca", type=float, default=0.90, help="controller-to-actuator delivery probability")
+    p.add_argument(
+        "--dsc", type=float, default=0.87, help="sensor-to-controller delivery probability"
+    )
+    p.add_argument(
+        "--dca", type=float, default=0.90, help="controller-to-actuator delivery probability"
+    )
     p.add_argument("--controller", choices=DESIGNS, default=None)
     p.add_argument("--duration", type=float, default=20.0, help="run length [s]")
     p.add_argument("--mass-reading", choices=[m.value for m in MassReading], default="weight")
@@ -275,10 +351,16 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("tables", help="recompute the paper's Tables 2-4 beside its numbers")
     t.add_argument("--seeds", type=int, default=100, help="Monte-Carlo seeds per scenario")
     t.add_argument("--first-seed", type=int, default=0)
-    t.add_argument("--controller", action="append", choices=DESIGNS,
-                   help=f"repeatable; default {' '.join(PAPER_CONTROLLERS)}")
+    t.add_argument(
+        "--controller",
+        action="append",
+        choices=DESIGNS,
+        help=f"repeatable; default {' '.join(PAPER_CONTROLLERS)}",
+    )
     t.add_argument("--table", action="append", type=int, choices=(2, 3, 4))
-    t.add_argument("--duration", type=float, default=None, help="run length [s] (default l/v0 = 20 s)")
+    t.add_argument(
+        "--duration", type=float, default=None, help="run length [s] (default l/v0 = 20 s)"
+    )
     t.add_argument("--mass-reading", choices=[m.value for m in MassReading], default="weight")
     t.add_argument("--coupling", choices=[c.value for c in RoadCoupling], default="zoh")
     t.add_argument("--out", default="results")

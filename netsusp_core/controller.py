@@ -86,8 +86,15 @@ class ControllerMatrices:
             Psi = Psi + Ai @ DwGi
             Ai = Ai @ A
         return cls(
-            A=A, A_msc=A_msc, B=B, B_pred=B_pred, Psi=Psi, Dw=system.Dw,
-            Kx=law.Kx, Ku=law.Ku, Kw=law.Kw,
+            A=A,
+            A_msc=A_msc,
+            B=B,
+            B_pred=B_pred,
+            Psi=Psi,
+            Dw=system.Dw,
+            Kx=law.Kx,
+            Ku=law.Ku,
+            Kw=law.Kw,
         )
 
 
@@ -113,15 +120,14 @@ class Controller:
     def road_terms(self, w: FloatArray) -> RoadTerms:
         """Road functionals from exosystem states ``w`` (2p,) or (2p, S) (node API)."""
         w2 = np.asarray(w, dtype=np.float64).reshape(self.mat.Kw.shape[0], -1)
-        return RoadTerms(
-            kw_w=self.mat.Kw @ w2, psi_w=self.mat.Psi @ w2, dw_w=self.mat.Dw @ w2
-        )
+        return RoadTerms(kw_w=self.mat.Kw @ w2, psi_w=self.mat.Psi @ w2, dw_w=self.mat.Dw @ w2)
 
     def past_command(self, lag: int) -> FloatArray:
         """u(k - lag) for 1 <= lag <= H, shape (S,) (before :meth:`step` of tick k)."""
         if not 1 <= lag <= self._H:
             raise ParameterError(f"lag must be in [1, {self._H}], got {lag}")
-        return self._ring[(self._pos - (lag - 1)) % self._H]
+        out: FloatArray = self._ring[(self._pos - (lag - 1)) % self._H]
+        return out
 
     def _rolled(self, v: FloatArray) -> FloatArray:
         """Reorder a per-lag vector (last axis: lag 1..H) to the ring's row order."""

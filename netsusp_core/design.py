@@ -34,7 +34,7 @@ import scipy.sparse.csgraph
 from netsusp_core.errors import ParameterError, SolverError
 from netsusp_core.plant import DiscretePlant, check_positive
 from netsusp_core.road import Exosystem
-from netsusp_core.types import FloatArray
+from netsusp_core.types import FloatArray, IntArray
 
 __all__ = [
     "CostWeights",
@@ -134,15 +134,11 @@ class NetworkedSystem:
         for name in ("m_sc", "m_ca"):
             m = getattr(self, name)
             if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
-                raise ParameterError(
-                    f"{name} must be a whole number of samples >= 0, got {m!r}"
-                )
+                raise ParameterError(f"{name} must be a whole number of samples >= 0, got {m!r}")
             if m > 200:
                 raise ParameterError(f"{name} must be <= 200 samples, got {m}")
         if abs(self.plant.T - self.exo.T) > 1e-15:
-            raise ParameterError(
-                f"plant T={self.plant.T} s and exosystem T={self.exo.T} s differ"
-            )
+            raise ParameterError(f"plant T={self.plant.T} s and exosystem T={self.exo.T} s differ")
         object.__setattr__(self, "Dw", road_coupling_matrix(self.plant, self.exo, self.coupling))
 
     @property
@@ -306,7 +302,7 @@ def solve_stein(M: FloatArray, G: FloatArray, N: FloatArray) -> FloatArray:
     n_comp, labels = scipy.sparse.csgraph.connected_components(
         scipy.sparse.csr_matrix(np.abs(G) + np.abs(G.T) > 0), directed=False
     )
-    blocks: dict[int, list[FloatArray]] = {}
+    blocks: dict[int, list[IntArray]] = {}
     for c in range(n_comp):
         idx = np.flatnonzero(labels == c)
         blocks.setdefault(idx.size, []).append(idx)
@@ -407,7 +403,7 @@ def history_length(system: NetworkedSystem) -> int:
 
 def _z_law_history(system: NetworkedSystem, Kz: FloatArray) -> FloatArray:
     """Ku of the z-form law: z(k) = x(k) + sum_{l=1}^{m} A^{-(m+1-l)} B u(k-l) (eq. (10))."""
-    m, msc = system.m_ca, system.m_sc
+    m = system.m_ca
     H = history_length(system)
     Ku = np.zeros(H)
     Ap = _powers(system.A, -m, 0)

@@ -151,13 +151,20 @@ def paper_tables(
             rows.append(
                 {
                     "quadruple": {
-                        "m_sc_s": prow["m_sc_s"], "m_ca_s": prow["m_ca_s"],
-                        "delta_sc": prow["delta_sc"], "delta_ca": prow["delta_ca"],
-                        "m_sc": m_sc, "m_ca": m_ca,
+                        "m_sc_s": prow["m_sc_s"],
+                        "m_ca_s": prow["m_ca_s"],
+                        "delta_sc": prow["delta_sc"],
+                        "delta_ca": prow["delta_ca"],
+                        "m_sc": m_sc,
+                        "m_ca": m_ca,
                     },
                     "paper": {
-                        "pds": prow["pds"], "sma": prow["sma"], "sd": prow["sd"],
-                        "td": prow["td"], "u_rms": prow["u"], "j": prow["j"] * tab["j_unit"],
+                        "pds": prow["pds"],
+                        "sma": prow["sma"],
+                        "sd": prow["sd"],
+                        "td": prow["td"],
+                        "u_rms": prow["u"],
+                        "j": prow["j"] * tab["j_unit"],
                     },
                     "controllers": per_controller,
                 }

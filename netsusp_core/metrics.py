@@ -74,8 +74,12 @@ def run_metrics(
     d = np.zeros(y.shape[0], dtype=np.int64) if drops is None else np.asarray(drops)
     return [
         RunMetrics(
-            pds=float(d[s]), sma=float(r[s, 0]), sd=float(r[s, 1]), td=float(r[s, 2]),
-            u_rms=float(ur[s]), j=float(j[s]),
+            pds=float(d[s]),
+            sma=float(r[s, 0]),
+            sd=float(r[s, 1]),
+            td=float(r[s, 2]),
+            u_rms=float(ur[s]),
+            j=float(j[s]),
         )
         for s in range(y.shape[0])
     ]

@@ -111,9 +111,7 @@ class QuarterCarParameters:
         _check_nonnegative("tyre_damping (c_t)", self.tyre_damping)
         check_positive("gravity", self.gravity)
         if not isinstance(self.mass_reading, MassReading):
-            raise ParameterError(
-                f"mass_reading must be a MassReading, got {self.mass_reading!r}"
-            )
+            raise ParameterError(f"mass_reading must be a MassReading, got {self.mass_reading!r}")
 
     @property
     def sprung_mass(self) -> float:
@@ -191,9 +189,7 @@ def continuous_plant(params: QuarterCarParameters = PAPER_TABLE1) -> ContinuousP
     return ContinuousPlant(A_bar=A_bar, B_bar=B_bar, D_bar=D_bar, C=C, E=E)
 
 
-def discretise(
-    T: float, params: QuarterCarParameters = PAPER_TABLE1
-) -> DiscretePlant:
+def discretise(T: float, params: QuarterCarParameters = PAPER_TABLE1) -> DiscretePlant:
     """Exact ZOH discretisation of eq. (2) with sample period ``T`` [s] (eq. (1)).
 
     Uses one matrix exponential of the augmented matrix

@@ -113,8 +113,11 @@ class RoadParameters:
 
 def number_of_cosines(road: RoadParameters, plant: QuarterCarParameters = PAPER_TABLE1) -> int:
     """p: the one integer in ``[X + 1, X + 2)``, ``X = (beta2-beta1) omega_n l / (2 pi v0)``."""
-    X = (road.beta2 - road.beta1) * plant.body_natural_frequency * road.length / (
-        2.0 * math.pi * road.velocity
+    X = (
+        (road.beta2 - road.beta1)
+        * plant.body_natural_frequency
+        * road.length
+        / (2.0 * math.pi * road.velocity)
     )
     p = math.ceil(X + 1.0)
     # ceil is exact except for rounding right at an integer; keep p in [X+1, X+2).
@@ -174,7 +177,9 @@ def exosystem(
     T = check_positive("T (sample period, s)", T)
     p = number_of_cosines(road, plant)
     wn = plant.body_natural_frequency
-    omegas = road.beta1 * wn + np.arange(p) * (2.0 * np.pi * road.velocity / road.length)
+    omegas: FloatArray = road.beta1 * wn + np.arange(p, dtype=np.float64) * (
+        2.0 * np.pi * road.velocity / road.length
+    )
     c, s = np.cos(omegas * T), np.sin(omegas * T)
     G = np.zeros((2 * p, 2 * p))
     idx = np.arange(p)
@@ -192,7 +197,14 @@ def exosystem(
     G_tilde[p + idx, idx] = -(omegas**2)
     F = np.concatenate([np.zeros(p), np.ones(p)])[None, :]
     return Exosystem(
-        G=G, G_inv=G_inv, F=F, G_tilde=G_tilde, omegas=omegas, amplitude=road.amplitude(), T=T, road=road
+        G=G,
+        G_inv=G_inv,
+        F=F,
+        G_tilde=G_tilde,
+        omegas=omegas,
+        amplitude=road.amplitude(),
+        T=T,
+        road=road,
     )
 
 

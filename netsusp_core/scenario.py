@@ -128,19 +128,41 @@ class Scenario:
 
     def with_controller(self, controller: str) -> Scenario:
         if controller not in DESIGNS:
-            raise ScenarioError(f"controller: must be one of {', '.join(DESIGNS)}, got {controller!r}")
+            raise ScenarioError(
+                f"controller: must be one of {', '.join(DESIGNS)}, got {controller!r}"
+            )
         return replace(self, controller=controller)
 
 
 _TOP_KEYS = {
-    "name", "description", "seed", "seeds", "duration_s", "sample_period_s", "controller",
-    "mode", "road_information", "road", "plant", "weights", "sensor_to_controller",
-    "controller_to_actuator", "realtime", "nodes",
+    "name",
+    "description",
+    "seed",
+    "seeds",
+    "duration_s",
+    "sample_period_s",
+    "controller",
+    "mode",
+    "road_information",
+    "road",
+    "plant",
+    "weights",
+    "sensor_to_controller",
+    "controller_to_actuator",
+    "realtime",
+    "nodes",
 }
 _CHANNEL_KEYS = {
-    "delay_bound_s", "delay_bound_samples", "delivery_probability", "loss_model",
-    "gilbert_elliott", "late_probability", "corruption_probability",
-    "duplicate_probability", "outages", "realtime_jitter_ms",
+    "delay_bound_s",
+    "delay_bound_samples",
+    "delivery_probability",
+    "loss_model",
+    "gilbert_elliott",
+    "late_probability",
+    "corruption_probability",
+    "duplicate_probability",
+    "outages",
+    "realtime_jitter_ms",
 }
 
 
@@ -148,9 +170,7 @@ def _check_keys(section: str, d: Mapping[str, Any], allowed: set[str]) -> None:
     for key in d:
         if key not in allowed:
             where = f"{section}.{key}" if section else key
-            raise ScenarioError(
-                f"{where}: unknown key (allowed: {', '.join(sorted(allowed))})"
-            )
+            raise ScenarioError(f"{where}: unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
 def _number(section: str, d: Mapping[str, Any], key: str, default: float | None) -> float:
@@ -187,7 +207,8 @@ def _channel(section: str, d: Any, T: float) -> ChannelSpec:
                     f"{section}.gilbert_elliott: required table when loss_model = 'gilbert_elliott'"
                 )
             _check_keys(
-                f"{section}.gilbert_elliott", ge,
+                f"{section}.gilbert_elliott",
+                ge,
                 {"p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad"},
             )
             burst = GilbertElliott(

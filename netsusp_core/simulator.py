@@ -109,7 +109,9 @@ def draw_realisation(spec: LoopSpec, seeds: Sequence[int]) -> Realisation:
         spec.n_ticks,
         T,
     )
-    return Realisation(seeds=seeds, phases=phases, sensor_to_controller=sc, controller_to_actuator=ca)
+    return Realisation(
+        seeds=seeds, phases=phases, sensor_to_controller=sc, controller_to_actuator=ca
+    )
 
 
 class PlantStepper:

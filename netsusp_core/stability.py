@@ -126,9 +126,7 @@ class StabilityReport:
         return self.rho_mean_square < 1.0
 
 
-def _second_moment_radius(
-    mats: list[FloatArray], probs: list[float], tol: float = 1e-10
-) -> float:
+def _second_moment_radius(mats: list[FloatArray], probs: list[float], tol: float = 1e-10) -> float:
     n = mats[0].shape[0]
     pairs = [(p, M) for p, M in zip(probs, mats, strict=True) if p > 0]
 

@@ -40,7 +40,9 @@ def test_zero_bound_channel_delivers_in_tick() -> None:
 
 def test_gilbert_elliott_mean_and_bursts() -> None:
     ge = GilbertElliott(p_good_to_bad=0.05, p_bad_to_good=0.25)
-    r = sample_channel(ChannelModel(1, burst=ge), stream_rng(3, "controller_to_actuator"), 200_000, 0.1)
+    r = sample_channel(
+        ChannelModel(1, burst=ge), stream_rng(3, "controller_to_actuator"), 200_000, 0.1
+    )
     loss = 1 - r.usable.mean()
     assert loss == pytest.approx(ge.mean_loss, abs=0.01)
     # Bursts: P(loss | previous loss) = 1 - p_bad_to_good = 0.75, far above the mean.

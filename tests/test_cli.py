@@ -16,8 +16,27 @@ def test_design_prints_gains_and_radii(capsys) -> None:
 
 
 def test_simulate_writes_csv_and_plots(tmp_path: Path, capsys) -> None:
-    rc = main(["simulate", "--road", "C", "--msc", "0.3", "--mca", "0.6", "--dsc", "0.87",
-               "--dca", "0.90", "--seed", "2", "--duration", "5", "--out", str(tmp_path)])
+    rc = main(
+        [
+            "simulate",
+            "--road",
+            "C",
+            "--msc",
+            "0.3",
+            "--mca",
+            "0.6",
+            "--dsc",
+            "0.87",
+            "--dca",
+            "0.90",
+            "--seed",
+            "2",
+            "--duration",
+            "5",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     rows = list(csv.DictReader((tmp_path / "timeseries.csv").open()))
     assert len(rows) == 50 and float(rows[-1]["t_s"]) == 4.9
@@ -27,8 +46,21 @@ def test_simulate_writes_csv_and_plots(tmp_path: Path, capsys) -> None:
 
 
 def test_tables_json_layout(tmp_path: Path) -> None:
-    rc = main(["tables", "--seeds", "2", "--table", "2", "--controller", "paper",
-               "--controller", "exact", "--out", str(tmp_path)])
+    rc = main(
+        [
+            "tables",
+            "--seeds",
+            "2",
+            "--table",
+            "2",
+            "--controller",
+            "paper",
+            "--controller",
+            "exact",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     data = json.loads((tmp_path / "tables.json").read_text())
     tab = data["tables"][0]
@@ -36,7 +68,15 @@ def test_tables_json_layout(tmp_path: Path) -> None:
     for row in tab["rows"]:
         for c in ("paper", "exact"):
             assert set(row["controllers"][c]) >= {
-                "pds", "sma", "sd", "td", "u_rms", "j", "rho_nominal", "rho_ms"}
+                "pds",
+                "sma",
+                "sd",
+                "td",
+                "u_rms",
+                "j",
+                "rho_nominal",
+                "rho_ms",
+            }
         assert row["paper"]["sma"] > 0
     assert (tmp_path / "tables.md").read_text().startswith("# Tables 2-4")
 

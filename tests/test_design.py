@@ -49,9 +49,10 @@ def test_printed_riccati_18_and_stein_19_hold(system: NetworkedSystem) -> None:
     assert np.linalg.norm(lhs18 - rhs18) / np.linalg.norm(P) < 1e-9
     DF, G = system.Dw, system.exo.G
     lhs19 = P1 + pw.Qzu @ Rt_inv @ pw.Qwu.T
-    rhs19 = Abar.T @ P @ M @ (DF - Bb @ Rt_inv @ pw.Qwu.T) + Abar.T @ (
-        np.eye(4) - P @ M @ Bb @ Rt_inv @ Bb.T
-    ) @ P1 @ G
+    rhs19 = (
+        Abar.T @ P @ M @ (DF - Bb @ Rt_inv @ pw.Qwu.T)
+        + Abar.T @ (np.eye(4) - P @ M @ Bb @ Rt_inv @ Bb.T) @ P1 @ G
+    )
     assert np.linalg.norm(lhs19 - rhs19) / np.linalg.norm(P1) < 1e-9
     assert d.solution.riccati_residual < 1e-9 and d.solution.stein_residual < 1e-9
 
@@ -107,10 +108,10 @@ def test_transformed_system_11_reproduces_9(plant, exo) -> None:
         w = initial_state(s.exo, draw_phases(rng, s.exo.p))
         x = rng.normal(size=4) * 0.01
 
-        def up(k: int) -> float:
+        def up(k: int, u: np.ndarray = u) -> float:
             return u[k] if k >= 0 else 0.0
 
-        def z_of(xk: np.ndarray, k: int) -> np.ndarray:
+        def z_of(xk: np.ndarray, k: int, m: int = m, Ainv=Ainv, B=B) -> np.ndarray:  # noqa: N803
             # eq. (10): the exponent k - m - i - 1 runs over -m .. -1
             return xk + sum(
                 np.linalg.matrix_power(Ainv, i - k + m + 1) @ B * up(i) for i in range(k - m, k)
@@ -119,7 +120,9 @@ def test_transformed_system_11_reproduces_9(plant, exo) -> None:
         z = z_of(x, 0)
         for k in range(N):
             y9 = C @ x + E * up(k - m)  # eq. (9)
-            corr = sum(np.linalg.matrix_power(Ainv, m - (k - i - 1)) @ B * up(i) for i in range(k - m, k))
+            corr = sum(
+                np.linalg.matrix_power(Ainv, m - (k - i - 1)) @ B * up(i) for i in range(k - m, k)
+            )
             y11 = C @ z + E * up(k - m) - C @ corr  # eq. (11), second line
             np.testing.assert_allclose(y11, y9, rtol=1e-12, atol=1e-12 * (1 + np.abs(y9).max()))
             x = A @ x + B * up(k - m) + Dw @ w  # (9)
@@ -165,7 +168,10 @@ def test_exact_cost_identity_on_random_sequences(plant, exo) -> None:
     Ainv = np.linalg.inv(A)
     for k in range(N + m):
         up = lambda i: u[i] if i >= 0 else 0.0  # noqa: E731
-        zs.append(x + sum(np.linalg.matrix_power(Ainv, j) @ B * up(k - m - 1 + j) for j in range(1, m + 1)))
+        zs.append(
+            x
+            + sum(np.linalg.matrix_power(Ainv, j) @ B * up(k - m - 1 + j) for j in range(1, m + 1))
+        )
         ys.append(C @ x + E * up(k - m))
         ws.append(w.copy())
         x = A @ x + B * up(k - m) + Dw @ w
@@ -189,8 +195,15 @@ def test_unstabilisable_raises_solver_error() -> None:
     G = np.eye(2)
     with pytest.raises(SolverError) as info:
         solve_lq_exosystem(
-            A, B, np.zeros((2, 2)), G, np.eye(2), np.zeros((2, 1)), np.zeros((2, 2)),
-            np.zeros((2, 1)), np.eye(1),
+            A,
+            B,
+            np.zeros((2, 2)),
+            G,
+            np.eye(2),
+            np.zeros((2, 1)),
+            np.zeros((2, 2)),
+            np.zeros((2, 1)),
+            np.eye(1),
         )
     assert isinstance(info.value, ArithmeticError) and isinstance(info.value, NetsuspError)
 
@@ -198,7 +211,9 @@ def test_unstabilisable_raises_solver_error() -> None:
 def test_stein_solver_against_kronecker() -> None:
     rng = np.random.default_rng(2)
     M = rng.normal(size=(4, 4)) * 0.2
-    G = scipy.linalg.block_diag(*[scipy.linalg.expm(np.array([[0, 1], [-w * w, 0]]) * 0.1) for w in (3.0, 5.0)])
+    G = scipy.linalg.block_diag(
+        *[scipy.linalg.expm(np.array([[0, 1], [-w * w, 0]]) * 0.1) for w in (3.0, 5.0)]
+    )
     N = rng.normal(size=(4, 4))
     X = solve_stein(M, G, N)
     vec = np.linalg.solve(np.eye(16) - np.kron(G.T, M), N.ravel(order="F"))

@@ -13,7 +13,17 @@ from pathlib import Path
 CORE = Path(__file__).parent.parent / "netsusp_core"
 SHELL = {"cli.py", "plots.py"}
 FORBIDDEN_IMPORTS = {"time", "datetime", "socket", "threading", "asyncio", "subprocess"}
-GLOBAL_RANDOM = {"random", "rand", "randn", "randint", "seed", "choice", "shuffle", "uniform", "normal"}
+GLOBAL_RANDOM = {
+    "random",
+    "rand",
+    "randn",
+    "randint",
+    "seed",
+    "choice",
+    "shuffle",
+    "uniform",
+    "normal",
+}
 FORBIDDEN_CAN = {"Bus", "interface", "Notifier", "BufferedReader", "ThreadSafeBus"}
 
 
@@ -32,19 +42,27 @@ def test_core_modules_are_pure() -> None:
                 names = [node.module.split(".")[0]]
                 if names[0] == "can":
                     names += [a.name for a in node.names if a.name in FORBIDDEN_CAN]
-            offenders += [f"{where}:{node.lineno} import {n}" for n in names if n in FORBIDDEN_IMPORTS | FORBIDDEN_CAN]
+            offenders += [
+                f"{where}:{node.lineno} import {n}"
+                for n in names
+                if n in FORBIDDEN_IMPORTS | FORBIDDEN_CAN
+            ]
             if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "print":
                 offenders.append(f"{where}:{node.lineno} print()")
             if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
                 if node.value.id == "can" and node.attr in FORBIDDEN_CAN:
                     offenders.append(f"{where}:{node.lineno} can.{node.attr}")
                 if node.value.id == "random" and node.attr in GLOBAL_RANDOM:
-                    offenders.append(f"{where}:{node.lineno} random.{node.attr} (inject a generator)")
+                    offenders.append(
+                        f"{where}:{node.lineno} random.{node.attr} (inject a generator)"
+                    )
             if (
                 isinstance(node, ast.Attribute)
                 and isinstance(node.value, ast.Attribute)
                 and node.value.attr == "random"
                 and node.attr in GLOBAL_RANDOM
             ):
-                offenders.append(f"{where}:{node.lineno} np.random.{node.attr} (inject a generator)")
+                offenders.append(
+                    f"{where}:{node.lineno} np.random.{node.attr} (inject a generator)"
+                )
     assert not offenders, offenders

@@ -34,9 +34,7 @@ def test_p_for_table1_by_hand() -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(
-    v=st.floats(5.0, 40.0), length=st.floats(50.0, 800.0), b2=st.floats(1.5, 8.0)
-)
+@given(v=st.floats(5.0, 40.0), length=st.floats(50.0, 800.0), b2=st.floats(1.5, 8.0))
 def test_p_rule_interval(v: float, length: float, b2: float) -> None:
     road = RoadParameters(velocity=v, length=length, beta2=b2)
     X = (b2 - 0.5) * PAPER_TABLE1.body_natural_frequency * length / (2 * math.pi * v)
@@ -97,8 +95,12 @@ def test_iso_classes() -> None:
 
 @pytest.mark.parametrize(
     "kwargs, name",
-    [({"gd0": 0.0}, "gd0"), ({"velocity": -1.0}, "velocity"), ({"beta1": 1.2}, "beta1"),
-     ({"beta2": 0.9}, "beta2")],
+    [
+        ({"gd0": 0.0}, "gd0"),
+        ({"velocity": -1.0}, "velocity"),
+        ({"beta1": 1.2}, "beta1"),
+        ({"beta2": 0.9}, "beta2"),
+    ],
 )
 def test_bad_road(kwargs: dict[str, float], name: str) -> None:
     with pytest.raises(ParameterError, match=name):

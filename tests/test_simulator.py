@@ -39,13 +39,19 @@ def reference_loop(system, law, usable_sc, usable_ca, phases, K):
             wi = w.copy()
             for i in range(1, msc + 1):
                 wi = Ginv @ wi  # w(k - i)
-                nominal = nominal + np.linalg.matrix_power(A, i - 1) @ (B * U(k - mca - i) + Dw @ wi)
+                nominal = nominal + np.linalg.matrix_power(A, i - 1) @ (
+                    B * U(k - mca - i) + Dw @ wi
+                )
             fresh = xbar_stamp == k - msc
             if law.predictor is Predictor.TIMESTAMP and not fresh:
                 xhat = A @ xhat_prev + B * U(k - 1 - mca) + Dw @ w_prev
             else:
                 xhat = nominal
-        u = -(law.Kx @ xhat + sum(law.Ku[j - 1] * U(k - j) for j in range(1, law.history_length + 1)) + law.Kw @ w)
+        u = -(
+            law.Kx @ xhat
+            + sum(law.Ku[j - 1] * U(k - j) for j in range(1, law.history_length + 1))
+            + law.Kw @ w
+        )
         u_hist[k] = u
         if usable_ca[k]:
             ca_buf[k] = u
@@ -69,8 +75,12 @@ def test_engine_equals_reference_loop(plant, exo, controller, coupling) -> None:
     res = simulate(spec, law, realisation=real)
     for s in range(3):
         y, ua = reference_loop(
-            system, law, real.sensor_to_controller.usable[s],
-            real.controller_to_actuator.usable[s], real.phases[s], 150,
+            system,
+            law,
+            real.sensor_to_controller.usable[s],
+            real.controller_to_actuator.usable[s],
+            real.phases[s],
+            150,
         )
         scale = np.abs(y).max(axis=0)
         np.testing.assert_allclose(res.y[s], y, rtol=0, atol=1e-9 * scale.max())
@@ -99,12 +109,21 @@ def test_closed_loop_beats_open_loop_on_sma_everywhere(plant) -> None:
         exo = exosystem(0.1, RoadParameters(gd0=tab["gd0"]))
         free = NetworkedSystem(plant, exo, 0, 0)
         spec0 = LoopSpec(free, ChannelModel(0), ChannelModel(0), 200)
-        ol, _ = summarise(simulate(spec0, design(free, "passive").law, seeds=seeds).metrics(free.weights))
+        ol, _ = summarise(
+            simulate(spec0, design(free, "passive").law, seeds=seeds).metrics(free.weights)
+        )
         for row in tab["rows"]:
             m_sc, m_ca = round(row["m_sc_s"] / 0.1), round(row["m_ca_s"] / 0.1)
             system = NetworkedSystem(plant, exo, m_sc, m_ca)
-            spec = LoopSpec(system, ChannelModel(m_sc, row["delta_sc"]), ChannelModel(m_ca, row["delta_ca"]), 200)
-            cl, _ = summarise(simulate(spec, design(system, "paper").law, seeds=seeds).metrics(system.weights))
+            spec = LoopSpec(
+                system,
+                ChannelModel(m_sc, row["delta_sc"]),
+                ChannelModel(m_ca, row["delta_ca"]),
+                200,
+            )
+            cl, _ = summarise(
+                simulate(spec, design(system, "paper").law, seeds=seeds).metrics(system.weights)
+            )
             assert cl.sma < ol.sma, (tab["table"], row)
 
 

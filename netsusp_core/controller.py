@@ -116,6 +116,9 @@ class Controller:
         self._pos = 0  # ring row that u(k-1) occupies
         self.xhat: FloatArray = np.zeros((4, batch))
         self._dw_w_prev: FloatArray = np.zeros((4, batch))
+        # Gains rolled to every ring position once (H small), not at every tick.
+        self._Ku_rolled = [self._roll(law.Ku, pos) for pos in range(self._H)]
+        self._B_pred_rolled = [self._roll(self.mat.B_pred, pos) for pos in range(self._H)]
 
     def road_terms(self, w: FloatArray) -> RoadTerms:
         """Road functionals from exosystem states ``w`` (2p,) or (2p, S) (node API)."""
@@ -129,9 +132,9 @@ class Controller:
         out: FloatArray = self._ring[(self._pos - (lag - 1)) % self._H]
         return out
 
-    def _rolled(self, v: FloatArray) -> FloatArray:
-        """Reorder a per-lag vector (last axis: lag 1..H) to the ring's row order."""
-        order = (self._pos - np.arange(self._H)) % self._H
+    def _roll(self, v: FloatArray, pos: int) -> FloatArray:
+        """Reorder a per-lag array (last axis: lag 1..H) to the ring's row order at ``pos``."""
+        order = (pos - np.arange(self._H)) % self._H
         out = np.zeros_like(v)
         out[..., order] = v
         return out
@@ -143,7 +146,7 @@ class Controller:
         if predictor is Predictor.NONE:
             xhat = xbar
         else:
-            xhat = mat.A_msc @ xbar + self._rolled(mat.B_pred) @ self._ring + road.psi_w
+            xhat = mat.A_msc @ xbar + self._B_pred_rolled[self._pos] @ self._ring + road.psi_w
             if predictor is Predictor.TIMESTAMP:
                 fresh = stamp == (k - msc)
                 if not fresh.all():
@@ -153,7 +156,7 @@ class Controller:
                         + self._dw_w_prev
                     )
                     xhat = np.where(fresh, xhat, propagated)
-        u: FloatArray = -(mat.Kx @ xhat + self._rolled(mat.Ku) @ self._ring + road.kw_w)
+        u: FloatArray = -(mat.Kx @ xhat + self._Ku_rolled[self._pos] @ self._ring + road.kw_w)
         self.xhat = xhat
         self._dw_w_prev = road.dw_w
         self._pos = (self._pos + 1) % self._H

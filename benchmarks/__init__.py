@@ -1,0 +1,1 @@
+"""Benchmarks (`make bench`): figures as medians of repeats and ratios measured in one run."""

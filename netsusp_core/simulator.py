@@ -33,6 +33,7 @@ from netsusp_core.controller import Controller, ControllerMatrices, RoadTerms
 from netsusp_core.design import ControlLaw, NetworkedSystem, RoadCoupling
 from netsusp_core.errors import ParameterError
 from netsusp_core.metrics import RunMetrics, run_metrics
+from netsusp_core.observer import RoadObserver
 from netsusp_core.road import Exosystem, draw_phases, initial_state, road_projection
 from netsusp_core.types import BoolArray, FloatArray, IntArray
 
@@ -227,6 +228,8 @@ def simulate(
     road: bool = True,
     quantise_state: Quantiser | None = None,
     quantise_force: Quantiser | None = None,
+    quantise_road: Quantiser | None = None,
+    road_information: str = "paper",
 ) -> BatchResult:
     """Run the closed loop for every seed at once.
 
@@ -244,9 +247,19 @@ def simulate(
     road : bool
         False switches the road off (homogeneous response; used to check the
         stability model).
-    quantise_state, quantise_force : callable, optional
-        What the wire does to x(k) and u(k) (the DBC's scaling).
+    quantise_state, quantise_force, quantise_road : callable, optional
+        What the wire does to x(k), u(k) and v(k) (the DBC's scaling).
+    road_information : {"paper", "observer"}
+        ``paper``: the controller knows w(k) (the paper's assumption; the node
+        regenerates it from the road seed).  ``observer``: it estimates w(k) from the
+        road velocity that travels with each sample through buffer 1
+        (:class:`netsusp_core.observer.RoadObserver`).
     """
+    if road_information not in ("paper", "observer"):
+        raise ParameterError(
+            f"road_information must be 'paper' or 'observer', got {road_information!r}"
+        )
+    observe = road_information == "observer"
     if realisation is None:
         if seeds is None:
             raise ParameterError("give seeds or a realisation")
@@ -265,7 +278,14 @@ def simulate(
         dw_w, psi_w, kw_w = np.zeros((K, 4, S)), np.zeros((K, 4, S)), np.zeros((K, S))
     usable_sc = np.ascontiguousarray(realisation.sensor_to_controller.usable.T)  # (K, S)
     usable_ca = np.ascontiguousarray(realisation.controller_to_actuator.usable.T)
-    buffer1 = PlayoutBuffer(system.m_sc, 4, S)
+    # Buffer 1 carries [x(k); v(k)]: the road sample shares the state's packet fate.
+    buffer1 = PlayoutBuffer(system.m_sc, 5 if observe else 4, S)
+    observer = RoadObserver(system.exo, system.m_sc, S) if observe else None
+    v_true = (
+        road_projection(system.exo, system.exo.F, realisation.phases, K)[:, 0]
+        if observe
+        else None
+    )
     buffer2 = PlayoutBuffer(system.m_ca, 1, S)
     plant = PlantStepper(system, S, x0)
     xs = np.empty((K, 4, S))
@@ -276,9 +296,17 @@ def simulate(
         for k in range(K):
             xs[k] = plant.x
             sent = plant.x if quantise_state is None else quantise_state(plant.x.T).T
+            if observer is not None and v_true is not None:
+                v = v_true[k] if quantise_road is None else quantise_road(v_true[k])
+                sent = np.vstack([sent, v[None, :]])
             buffer1.receive_many(k, sent, usable_sc[k])
             xbar, stamp = buffer1.release(k)
-            terms = RoadTerms(kw_w=kw_w[k], psi_w=psi_w[k], dw_w=dw_w[k])
+            if observer is not None:
+                w_hat = observer.step(stamp == k - system.m_sc, xbar[4])
+                terms = controller.road_terms(w_hat)
+                xbar = xbar[:4]
+            else:
+                terms = RoadTerms(kw_w=kw_w[k], psi_w=psi_w[k], dw_w=dw_w[k])
             u = controller.step(k, xbar, stamp, terms)
             u_cmd[k] = u
             sent_u = u if quantise_force is None else quantise_force(u)
@@ -286,7 +314,7 @@ def simulate(
             ubar = buffer2.release(k)[0][0]
             u_app[k] = ubar
             ys[k] = plant.output(ubar)
-            plant.advance(ubar, terms.dw_w)
+            plant.advance(ubar, dw_w[k])
         # NaN propagates through max and fails the comparison: counted as diverged.
         diverged = ~(np.abs(xs).max(axis=(0, 1)) <= DIVERGENCE_LIMIT)
     return BatchResult(

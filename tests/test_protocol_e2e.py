@@ -1,0 +1,128 @@
+"""E2E Profile 11: CRC, published test vectors, counter and checker logic."""
+
+from __future__ import annotations
+
+import pytest
+from crccheck.crc import Crc8Base, Crc8SaeJ1850  # type: ignore[import-untyped]
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from netsusp_core.errors import ProtocolError
+from netsusp_core.protocol import (
+    E2EChecker,
+    E2EProtector,
+    E2EStatus,
+    crc8_sae_j1850,
+    p11_crc,
+    p11_protect,
+    p11_seed,
+)
+
+
+class _Crc8P11(Crc8Base):  # type: ignore[misc]
+    """Independent CRC (crccheck) configured as Profile 11 uses it."""
+
+    _poly = 0x1D
+    _initvalue = 0x00
+    _xor_output = 0x00
+    _reflect_input = False
+    _reflect_output = False
+
+
+def test_crc8_sae_j1850_check_value() -> None:
+    assert crc8_sae_j1850(b"123456789") == 0x4B
+    assert Crc8SaeJ1850.calc(b"123456789") == 0x4B
+
+
+@given(st.binary(max_size=16))
+def test_crc8_matches_crccheck(data: bytes) -> None:
+    assert crc8_sae_j1850(data) == Crc8SaeJ1850.calc(data)
+    assert crc8_sae_j1850(data, init=0, xor_out=0) == _Crc8P11.calc(data)
+
+
+def test_p11_both_published_vectors() -> None:
+    zero = bytes(8)
+    assert p11_protect(zero, 0x123, 0).hex(" ") == "cc 00 00 00 00 00 00 00"
+    assert p11_protect(zero, 0x123, 1).hex(" ") == "91 01 00 00 00 00 00 00"
+
+
+def test_p11_nibble_published_vector() -> None:
+    assert p11_protect(bytes(8), 0x123, 0, mode="NIBBLE").hex(" ") == "2a 10 00 00 00 00 00 00"
+
+
+@given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8))
+def test_p11_crc_is_crc_over_data_id_then_payload(data_id: int, payload: bytes) -> None:
+    expected = _Crc8P11.calc(bytes([data_id & 0xFF, data_id >> 8]) + payload[1:])
+    assert p11_crc(p11_seed(data_id), payload, 0) == expected
+
+
+def test_p11_protect_rejects_bad_counter() -> None:
+    with pytest.raises(ProtocolError, match="counter 15"):
+        p11_protect(bytes(8), 0x123, 15)
+
+
+def test_protector_counts_0_to_14_and_wraps() -> None:
+    p = E2EProtector()
+    seq = [p.next_counter("A") for _ in range(32)]
+    assert seq[:16] == [*range(15), 0]
+    assert seq[15:30] == list(range(15))
+    assert p.next_counter("B") == 0  # independent per message
+    assert p.peek("A") == 2
+    p.reset()
+    assert p.peek("A") == 0
+
+
+def test_checker_statuses_and_counters() -> None:
+    c = E2EChecker(max_delta_counter=3)
+    assert c.check("M", 5) is E2EStatus.OK  # first frame after reset
+    assert c.check("M", 6) is E2EStatus.OK
+    assert c.check("M", 6) is E2EStatus.REPEATED
+    assert c.check("M", 9) is E2EStatus.OK  # delta 3: two lost
+    assert c.check("M", 14) is E2EStatus.WRONG_SEQUENCE  # delta 5 > 3
+    assert c.check("M", 0) is E2EStatus.OK  # resynchronised on 14; 14 -> 0 is delta 1
+    assert c.check("M", 14) is E2EStatus.WRONG_SEQUENCE  # backwards = delta 14
+    assert c.check("M", 15) is E2EStatus.ERROR  # invalid Profile 11 counter
+    assert c.no_new_data("M") is E2EStatus.NO_NEW_DATA
+    assert c.error("M") is E2EStatus.ERROR
+    counts = c.counters("M")
+    assert (counts.ok, counts.repeated, counts.wrong_sequence, counts.error) == (4, 1, 2, 2)
+    assert (counts.no_new_data, counts.lost, counts.rejected) == (1, 2, 5)
+    assert c.counters("other").ok == 0
+    assert set(c.all_counters()) == {"M"}
+    c.reset("M")
+    assert c.counters("M").ok == 0
+
+
+def test_checker_max_delta_per_message() -> None:
+    c = E2EChecker(2, per_message={"WIDE": 14})
+    for name in ("NARROW", "WIDE"):
+        c.check(name, 0)
+    assert c.check("NARROW", 3) is E2EStatus.WRONG_SEQUENCE
+    assert c.check("WIDE", 14) is E2EStatus.OK
+    assert c.max_delta("NARROW") == 2 and c.max_delta("WIDE") == 14
+
+
+@pytest.mark.parametrize("bad", [0, 15, True, 2.0])
+def test_checker_rejects_bad_max_delta(bad: object) -> None:
+    with pytest.raises(ProtocolError, match="max_delta_counter"):
+        E2EChecker(bad)  # type: ignore[arg-type]
+
+
+@settings(max_examples=200)
+@given(st.integers(1, 14), st.lists(st.integers(0, 14), min_size=1, max_size=40))
+def test_checker_rule_matches_profile11_definition(max_delta: int, seq: list[int]) -> None:
+    c = E2EChecker(max_delta)
+    last: int | None = None
+    for counter in seq:
+        status = c.check("M", counter)
+        if last is None:
+            assert status is E2EStatus.OK
+        else:
+            delta = (counter - last) % 15
+            expected = (
+                E2EStatus.REPEATED if delta == 0
+                else E2EStatus.OK if delta <= max_delta
+                else E2EStatus.WRONG_SEQUENCE
+            )
+            assert status is expected
+        last = counter

@@ -1,0 +1,131 @@
+"""candump logs: python-can's writer -> ``python -m cantools decode``; checked-in broken frames."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from netsusp_core.protocol import (
+    ActuatorCommand,
+    Codec,
+    FrameError,
+    NodeId,
+    NodeState,
+    NodeStatus,
+    RoadSample,
+    SampleAssembler,
+    SensorState,
+    SensorStatePart,
+    SyncRecord,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+DBC = ROOT / "dbc" / "netsusp.dbc"
+BROKEN = ROOT / "tests" / "data" / "protocol" / "broken_frames.log"
+LINE = re.compile(r"^\(\S+\)\s+\S+\s+([0-9A-F]+)#\S*\s.*::\s+(\w+)\((.*)\)$")
+
+
+def _cantools_decode(log: Path) -> list[tuple[int, str, dict[str, str]]]:
+    """Run ``python -m cantools decode --single-line`` on ``log``; parse its output."""
+    with log.open("rb") as stdin:
+        out = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
+            stdin=stdin, capture_output=True, check=True, timeout=60, cwd=ROOT,
+        ).stdout.decode()
+    rows = []
+    for line in out.splitlines():
+        m = LINE.match(line)
+        if m is None:
+            continue
+        fields = {}
+        for item in m.group(3).split(", "):
+            key, value = item.split(": ", 1)
+            fields[key] = value
+        rows.append((int(m.group(1), 16), m.group(2), fields))
+    return rows
+
+
+def _num(text: str) -> float:
+    return float(text.split()[0])
+
+
+def test_candump_log_decoded_by_cantools_cli(tmp_path: Path) -> None:
+    codec = Codec()
+    frames: list[can.Message] = []
+    frames += codec.encode(SyncRecord(70_000, 10_000))
+    frames += codec.encode(SensorState(70_000, (0.01234, -0.5, 1.2345, -13.0)))
+    frames += [f for f in map(codec.forward, list(frames)) if f is not None]
+    frames += codec.encode(ActuatorCommand(70_000, -1234.56))
+    frames += codec.encode(RoadSample(70_000, 0.4321))
+    frames += codec.encode(NodeStatus(NodeId.CONTROLLER, NodeState.DEGRADED, 70_000, 1, 2, 3))
+    log = tmp_path / "frames.log"
+    with can.Logger(str(log)) as writer:  # .log suffix: candump -L format
+        for i, frame in enumerate(frames):
+            frame.timestamp = 100.0 + 0.001 * i
+            frame.channel = "vcan0"
+            writer.on_message_received(frame)
+    rows = _cantools_decode(log)
+    names = [name for _, name, _ in rows]
+    assert names == ["SYNC", "SENSOR_STATE_A_TX", "SENSOR_STATE_B_TX", "SENSOR_STATE_A_RX",
+                     "SENSOR_STATE_B_RX", "ACTUATOR_CMD_TX", "ROAD_TX", "NODE_STATUS_CONTROLLER"]
+    by_name = {name: fields for _, name, fields in rows}
+    assert _num(by_name["SYNC"]["TICK"]) == 70_000
+    assert _num(by_name["SYNC"]["PERIOD_US"]) == 10_000
+    for name in ("SENSOR_STATE_A_TX", "SENSOR_STATE_A_RX"):
+        assert _num(by_name[name]["STAMP"]) == 70_000 % 65_536
+        assert _num(by_name[name]["X1_SUSP_DEFL"]) == pytest.approx(0.01234, abs=1e-12)
+        assert _num(by_name[name]["X2_TYRE_DEFL"]) == pytest.approx(-0.5, abs=1e-12)
+    assert _num(by_name["SENSOR_STATE_B_RX"]["X3_SPRUNG_VEL"]) == pytest.approx(1.2345, abs=1e-9)
+    assert _num(by_name["SENSOR_STATE_B_RX"]["X4_UNSPRUNG_VEL"]) == pytest.approx(-13.0)
+    assert by_name["SENSOR_STATE_A_TX"]["E2E_CRC"] == by_name["SENSOR_STATE_A_RX"]["E2E_CRC"]
+    assert _num(by_name["ACTUATOR_CMD_TX"]["FORCE"]) == pytest.approx(-1234.56, abs=1e-9)
+    assert by_name["ACTUATOR_CMD_TX"]["FORCE"].endswith(" N")
+    assert _num(by_name["ROAD_TX"]["ROAD_VEL"]) == pytest.approx(0.4321, abs=1e-12)
+    status = by_name["NODE_STATUS_CONTROLLER"]
+    assert (status["NODE"], status["STATE"]) == ("CONTROLLER", "DEGRADED")
+    assert _num(status["DEADLINE_MISSES"]) == 2
+    # Our decoder reads the same file back identically.
+    back = [Codec().decode(m, check=False) for m in can.LogReader(str(log))]
+    assert all(r.ok for r in back)
+
+
+EXPECTED: list[FrameError | None] = [
+    None, None, None, FrameError.REPEATED, FrameError.WRONG_SEQUENCE, FrameError.WRONG_DLC,
+    FrameError.E2E_ERROR, FrameError.UNKNOWN_ID, FrameError.E2E_ERROR, FrameError.BAD_SIGNAL,
+    FrameError.BAD_SIGNAL, FrameError.NOT_CLASSIC_DATA, FrameError.UNKNOWN_ID, None, None,
+]
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "cantools"])
+def test_checked_in_broken_frames(fast: bool) -> None:
+    codec = Codec(fast=fast)
+    assembler = SampleAssembler()
+    messages = list(can.LogReader(str(BROKEN)))
+    results = [codec.decode(m) for m in messages]
+    assert [r.error for r in results] == EXPECTED, [r.detail for r in results]
+    assert results[0].record == SensorStatePart(100, 0, (0.01234, -0.00321))
+    assert [assembler.add_result(r) for r in results[:2]][1] == SensorState(
+        100, (0.01234, -0.00321, 0.5, -1.25))
+    assert results[2].record == ActuatorCommand(100, 812.34)
+    assert results[13].record == SyncRecord(100, 1000)
+    assert results[14].record == ActuatorCommand(102, -40.5)
+    details = [r.detail for r in results]
+    assert "ROAD_RX" in details[5] and "DLC 7" in details[5]
+    assert "SENSOR_STATE_A_RX" in details[6] and "E2E_CRC" in details[6]
+    assert "SYNC" in details[8] and "E2E_COUNTER is 15" in details[8]
+    assert "NODE_STATUS_SENSOR" in details[9] and "NODE" in details[9]
+    assert "NODE_STATUS_PLANT" in details[10] and "STATE" in details[10]
+    counts = codec.counters("ACTUATOR_CMD_RX")
+    assert (counts.ok, counts.repeated, counts.wrong_sequence) == (2, 1, 1)
+    assert codec.counters("SENSOR_STATE_A_RX").error == 1
+
+
+def test_cantools_cli_survives_the_broken_log() -> None:
+    rows = _cantools_decode(BROKEN)
+    assert ("SENSOR_STATE_A_RX" in [name for _, name, _ in rows])
+    assert all(fid != 0x123 for fid, _, _ in rows)

@@ -113,7 +113,7 @@ class InjectorNode:
             ch = self.ca
         else:
             return
-        self.schedule(ch, msg, int(getattr(res.record, "stamp")))
+        self.schedule(ch, msg, int(res.record.stamp))  # type: ignore[union-attr]
 
     def schedule(self, ch: Channel, msg: can.Message, s: int) -> None:
         ch.counts["seen"] += 1

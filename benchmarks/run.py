@@ -131,10 +131,10 @@ def _fmt(key: str, v: float) -> str:
     if "seed-steps/s" in key:
         return f"{v / 1e6:.2f} M"
     if "ratio" in key:
-        return f"{v:.0f}x"
+        return f"{v:.3g}x"
     if "difference" in key:
         return f"{v:.1e}"
-    if "[ms]" in key or "[us]" in key or "µs" in key:
+    if "[ms]" in key or "[us]" in key or "µs" in key or "/s" in key or "per" in key:
         return f"{v:.2f}"
     return f"{v:g}"
 
@@ -166,10 +166,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from benchmarks import bench_nodes
 
-        sys.stderr.write("bench: nodes ...\n")
-        sections.append(bench_nodes.run(args.repeats))
-    except ImportError:
-        pass
+        sys.stderr.write("bench: nodes on SocketCAN (may boot the VM) ...\n")
+        sections.append(bench_nodes.run(3))
+    except ImportError as exc:
+        sys.stderr.write(f"bench: node benchmarks unavailable ({exc})\n")
     lines = ["# Benchmarks", "", "Written by `make bench` (benchmarks/run.py). Medians of "
              f"{args.repeats} repeats unless stated; ratios are measured in the same run.", "",
              "## Machine", "", "| | |", "|---|---|"]

@@ -88,6 +88,7 @@ class PlantNode:
         self.truth_sent_at: dict[int, float] = {}
         self.latency_s: list[float] = []
         self.timing = TimingStats(deadline_s=self.T / 2)
+        self.loop_started = self.loop_wall_s = 0.0
 
     # decode -> core ---------------------------------------------------------
     def handle(self, msg: can.Message, res: DecodeResult) -> None:
@@ -140,6 +141,7 @@ class PlantNode:
         io.status(NodeState.RUNNING, 0)
         log.info("all nodes up: %d ticks of %g s, %s", self.N, self.T, self.scenario.mode)
         t0 = time.monotonic() + 0.05
+        self.loop_started = time.monotonic()
         for k in range(self.N):
             io.tick = k
             if self.lockstep:
@@ -159,6 +161,7 @@ class PlantNode:
                 self._publish(k)
                 self._apply(k)
                 io.status(tick=k, force=False)
+        self.loop_wall_s = time.monotonic() - self.loop_started
         io.status(NodeState.RUNNING, self.N)  # tick N: "the plant has finished"
         self.write_outputs()
 
@@ -172,6 +175,7 @@ class PlantNode:
         write_json(self.run_dir, "plant.json", {
             "metrics": m.as_dict(),
             "ticks": self.N,
+            "tick_loop_wall_s": self.loop_wall_s,
             "buffer2": self.receive_status | {"fresh_releases": int(self.buffer2.fresh_count[0])},
             "timing": self.timing.summary(),
             "deadline_misses": self.io.deadline_misses,

@@ -165,13 +165,15 @@ class NodeIO:
         Set by a signal handler or a test to end the node's loop cleanly.
     """
 
-    def __init__(self, bus: can.BusABC, node: NodeId, codec: Codec, stop: threading.Event):
+    def __init__(self, bus: can.BusABC, node: NodeId, codec: Codec, stop: threading.Event,
+                 other_buses: Sequence[can.BusABC] = ()):
         self.bus = bus
         self.node = node
         self.codec = codec
         self.stop = stop
         self.reader = can.BufferedReader()
-        self.notifier = can.Notifier(bus, [self.reader], timeout=0.05)
+        # One Notifier over every bus the node listens to (the injector as a gateway).
+        self.notifier = can.Notifier([bus, *other_buses], [self.reader], timeout=0.05)
         self.bus_errors = 0
         self.e2e_errors = 0
         self.deadline_misses = 0
@@ -211,12 +213,13 @@ class NodeIO:
                 handle(*got)
 
     # -- sending -----------------------------------------------------------
-    def send(self, frames: Iterable[can.Message]) -> None:
-        """Send frames in order; retries the SocketCAN ENOBUFS of a full TX queue."""
+    def send(self, frames: Iterable[can.Message], bus: can.BusABC | None = None) -> None:
+        """Send frames in order (on ``bus``, default the node's); retries SocketCAN ENOBUFS."""
+        bus = bus or self.bus
         for f in frames:
             for attempt in range(200):
                 try:
-                    self.bus.send(f, timeout=0.5)
+                    bus.send(f, timeout=0.5)
                     break
                 except can.CanOperationError as exc:
                     if getattr(exc, "error_code", None) == errno.ENOBUFS or "No buffer space" in str(exc):
@@ -256,7 +259,7 @@ def write_json(run_dir: Path | None, name: str, data: dict[str, Any]) -> None:
     (run_dir / name).write_text(json.dumps(data, indent=1, default=float), encoding="utf-8")
 
 
-NodeFactory = Callable[[can.BusABC, Scenario, threading.Event, Path | None], Any]
+NodeFactory = Callable[..., Any]
 
 
 def node_main(
@@ -265,6 +268,7 @@ def node_main(
     factory: NodeFactory,
     filters: Callable[[Codec], list[dict[str, Any]]],
     argv: Sequence[str] | None = None,
+    add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
 ) -> int:
     """Entry point of a node process: parse, validate, open the bus, run, shut down.
 
@@ -273,6 +277,8 @@ def node_main(
     """
     parser = argparse.ArgumentParser(prog=f"python -m nodes.{name}", description=description)
     add_common_arguments(parser)
+    if add_arguments is not None:
+        add_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=args.log_level.upper(), stream=sys.stderr,
@@ -298,7 +304,7 @@ def node_main(
         return 3
     node = None
     try:
-        node = factory(bus, scenario, stop, Path(args.run_dir) if args.run_dir else None)
+        node = factory(bus, scenario, stop, Path(args.run_dir) if args.run_dir else None, args=args)
         node.run()
         return 0
     except KeyboardInterrupt:
@@ -310,5 +316,7 @@ def node_main(
     finally:
         if node is not None:
             node.io.close()
+            for extra in getattr(node, "extra_buses", ()):
+                extra.shutdown()
         bus.shutdown()
         logging.shutdown()

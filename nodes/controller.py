@@ -66,7 +66,7 @@ def filters(codec: Codec) -> list[dict[str, int | bool]]:
 
 class ControllerNode:
     def __init__(self, bus: can.BusABC, scenario: Scenario, stop: threading.Event,
-                 run_dir: Path | None = None) -> None:
+                 run_dir: Path | None = None, args: object = None) -> None:
         self.system = scenario.system()
         self.design = scenario.design(self.system)
         self.io = NodeIO(bus, NodeId.CONTROLLER, Codec(max_delta_counter=MAX_DELTA_COUNTER), stop)

@@ -1,6 +1,9 @@
 """Fault-injection node: the network between sensor, controller and actuator.
 
-It reads the *_TX identities and forwards them as the *_RX identities.  Every packet's fate comes from netsusp_core's channel model drawn
+It reads the *_TX identities and forwards them as the *_RX identities: on one bus
+(vcan0: candump shows every frame before and after the network), or as a gateway
+between two buses (``--gateway-channel``: plant and sensor on the first, controller on
+the second; SYNC and the nodes' status frames are bridged unchanged).  Every packet's fate comes from netsusp_core's channel model drawn
 with the scenario's seed -- the same function and the same streams as the offline
 simulator -- so a lockstep run reproduces the offline run exactly:
 
@@ -15,10 +18,12 @@ FAULT_STATS reports per channel what was done; in lockstep one FAULT_STATS per c
 per tick ends that channel's barrier phase.
 
     python -m nodes.injector --channel vcan0 --scenario scenarios/table2_a.toml
+    python -m nodes.injector --channel vcan0 --gateway-channel vcan1 --scenario ...
 """
 
 from __future__ import annotations
 
+import argparse
 import heapq
 import itertools
 import threading
@@ -40,16 +45,24 @@ from netsusp_core.protocol import (
     NodeStatus,
 )
 from netsusp_core.scenario import Scenario
-from nodes.common import MAX_DELTA_COUNTER, NodeIO, node_main, write_json
+from nodes.common import MAX_DELTA_COUNTER, NodeIO, node_main, open_bus, write_json
 
 SC_MESSAGES = ("SENSOR_STATE_A_TX", "SENSOR_STATE_B_TX", "ROAD_TX")
 CA_MESSAGES = ("ACTUATOR_CMD_TX",)
+#: Gateway mode: frames bridged unchanged, sensor/plant side -> controller side ...
+TO_CONTROLLER_SIDE = ("SYNC", "NODE_STATUS_PLANT", "NODE_STATUS_SENSOR")
+#: ... and controller side -> sensor/plant side.
+TO_PLANT_SIDE = ("NODE_STATUS_CONTROLLER",)
 FAULT_STATS_PERIOD_S = 1.0
 
 
 def filters(codec: Codec) -> list[dict[str, int | bool]]:
-    return codec.can_filters(*SC_MESSAGES, *CA_MESSAGES, "NODE_STATUS_SENSOR",
-                             "NODE_STATUS_CONTROLLER", "NODE_STATUS_PLANT")
+    return codec.can_filters(*SC_MESSAGES, *CA_MESSAGES, *TO_CONTROLLER_SIDE, *TO_PLANT_SIDE)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--gateway-channel", default=None,
+                        help="second bus (controller side): run as a gateway between the two")
 
 
 @dataclass
@@ -71,8 +84,16 @@ class Channel:
 
 class InjectorNode:
     def __init__(self, bus: can.BusABC, scenario: Scenario, stop: threading.Event,
-                 run_dir: Path | None = None) -> None:
-        self.io = NodeIO(bus, NodeId.INJECTOR, Codec(max_delta_counter=MAX_DELTA_COUNTER), stop)
+                 run_dir: Path | None = None, args: argparse.Namespace | None = None,
+                 controller_bus: can.BusABC | None = None) -> None:
+        if controller_bus is None and args is not None and args.gateway_channel:
+            controller_bus = open_bus(argparse.Namespace(**{**vars(args), "channel":
+                                      args.gateway_channel}), filters(Codec()))
+        #: Gateway mode: the controller's bus (None: one bus for everybody).
+        self.controller_bus = controller_bus
+        self.extra_buses = (controller_bus,) if controller_bus is not None else ()
+        self.io = NodeIO(bus, NodeId.INJECTOR, Codec(max_delta_counter=MAX_DELTA_COUNTER), stop,
+                         other_buses=self.extra_buses)
         self.T, self.N = scenario.sample_period_s, scenario.n_ticks
         self.lockstep = scenario.mode == "lockstep"
         self.run_dir = run_dir
@@ -91,6 +112,11 @@ class InjectorNode:
 
     # decode -> fate (netsusp_core channel model) -> schedule --------------------
     def handle(self, msg: can.Message, res: DecodeResult) -> None:
+        if self.controller_bus is not None:  # gateway: bridge the frames both sides need
+            if res.message in TO_CONTROLLER_SIDE:
+                self.io.send([msg], self.controller_bus)
+            elif res.message in TO_PLANT_SIDE:
+                self.io.send([msg])
         if isinstance(res.record, NodeStatus):
             node, tick = res.record.node, res.record.tick
             if node is NodeId.PLANT:
@@ -101,7 +127,7 @@ class InjectorNode:
                     self.phase_done[node] = tick
                     ch = self.sc if node is NodeId.SENSOR else self.ca
                     self.flush(ch, due=tick)
-                    self.io.send(self.io.codec.encode(ch.stats()))  # the barrier frame
+                    self.broadcast(ch.stats())  # the barrier frame of this phase
                     if node is NodeId.CONTROLLER:
                         self.io.tick = tick
                         self.io.status(NodeState.RUNNING, tick)
@@ -145,10 +171,19 @@ class InjectorNode:
 
     def flush(self, ch: Channel, due: float) -> None:
         """Forward every queued frame due by ``due`` (tick or monotonic time), in order."""
+        # Sensor-channel frames go to the controller's side, actuator-channel frames to
+        # the plant's (the same bus when there is only one).
+        out = self.controller_bus if ch is self.sc else None
         while ch.queue and ch.queue[0][0] <= due:
             _, _, frame = heapq.heappop(ch.queue)
             ch.counts["forwarded"] += 1
-            self.io.send([frame])
+            self.io.send([frame], out)
+
+    def broadcast(self, stats: FaultStats) -> None:
+        frames = self.io.codec.encode(stats)
+        self.io.send(frames)
+        if self.controller_bus is not None:
+            self.io.send(frames, self.controller_bus)
 
     def run(self) -> None:
         io = self.io
@@ -167,7 +202,8 @@ class InjectorNode:
                     if ch.queue:
                         timeout = min(timeout, max(0.0, ch.queue[0][0] - now))
                 if now - last_stats >= FAULT_STATS_PERIOD_S:
-                    io.send(io.codec.encode(self.sc.stats()) + io.codec.encode(self.ca.stats()))
+                    self.broadcast(self.sc.stats())
+                    self.broadcast(self.ca.stats())
                     last_stats = now
             got = io.receive(timeout)
             if got:
@@ -175,7 +211,8 @@ class InjectorNode:
             io.status(force=False)
         for ch in (self.sc, self.ca):  # frames delayed past the end: deliver them (late)
             self.flush(ch, float("inf"))
-        io.send(io.codec.encode(self.sc.stats()) + io.codec.encode(self.ca.stats()))
+        self.broadcast(self.sc.stats())
+        self.broadcast(self.ca.stats())
         write_json(self.run_dir, "injector.json", {
             "sensor_to_controller": self.sc.counts | {
                 "unusable_packets": int((~self.sc.fate.usable).sum())},
@@ -185,7 +222,8 @@ class InjectorNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return node_main("injector", __doc__.splitlines()[0], InjectorNode, filters, argv)
+    return node_main("injector", __doc__.splitlines()[0], InjectorNode, filters, argv,
+                     add_arguments)
 
 
 if __name__ == "__main__":

@@ -67,7 +67,7 @@ def filters(codec: Codec) -> list[dict[str, int | bool]]:
 
 class PlantNode:
     def __init__(self, bus: can.BusABC, scenario: Scenario, stop: threading.Event,
-                 run_dir: Path | None = None) -> None:
+                 run_dir: Path | None = None, args: object = None) -> None:
         self.scenario = scenario
         self.system = scenario.system()
         self.run_dir = run_dir

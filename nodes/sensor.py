@@ -38,7 +38,7 @@ def filters(codec: Codec) -> list[dict[str, int | bool]]:
 
 class SensorNode:
     def __init__(self, bus: can.BusABC, scenario: Scenario, stop: threading.Event,
-                 run_dir: Path | None = None) -> None:
+                 run_dir: Path | None = None, args: object = None) -> None:
         self.io = NodeIO(bus, NodeId.SENSOR, Codec(max_delta_counter=MAX_DELTA_COUNTER), stop)
         self.N = scenario.n_ticks
         self.lockstep = scenario.mode == "lockstep"

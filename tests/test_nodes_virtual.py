@@ -28,14 +28,27 @@ from nodes.sensor import SensorNode
 ROOT = Path(__file__).parent.parent
 
 
-def run_virtual(scenario: Scenario, run_dir: Path, timeout: float = 120.0) -> list[can.Message]:
-    channel = f"netsusp-{uuid.uuid4().hex}"
+def run_virtual(scenario: Scenario, run_dir: Path, timeout: float = 120.0,
+                gateway: bool = False) -> list[can.Message]:
+    """Run the four nodes in threads; with ``gateway`` the controller sits on a second bus."""
+    side_a, side_b = f"netsusp-{uuid.uuid4().hex}", f"netsusp-{uuid.uuid4().hex}"
     stop = threading.Event()
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(5)]
+
+    def bus(channel: str) -> can.BusABC:
+        return can.Bus(interface="virtual", channel=channel)
+
+    ctrl_channel = side_b if gateway else side_a
+    buses = [bus(side_a), bus(ctrl_channel), bus(side_a), bus(side_a), bus(side_a)]
+    extra = [bus(side_b)] if gateway else []
     recorder = can.BufferedReader()
     rec_notifier = can.Notifier(buses[4], [recorder])
-    nodes = [cls(bus, scenario, stop, run_dir) for cls, bus in
-             zip((SensorNode, ControllerNode, InjectorNode, PlantNode), buses, strict=False)]
+    nodes = [
+        SensorNode(buses[0], scenario, stop, run_dir),
+        ControllerNode(buses[1], scenario, stop, run_dir),
+        InjectorNode(buses[2], scenario, stop, run_dir,
+                     controller_bus=extra[0] if gateway else None),
+        PlantNode(buses[3], scenario, stop, run_dir),
+    ]
     errors: list[BaseException] = []
 
     def target(node) -> None:
@@ -55,7 +68,7 @@ def run_virtual(scenario: Scenario, run_dir: Path, timeout: float = 120.0) -> li
     for n in nodes:
         n.io.close()
     rec_notifier.stop()
-    for b in buses:
+    for b in buses + extra:
         b.shutdown()
     assert not errors, errors
     assert not alive, "a node did not finish"
@@ -132,3 +145,18 @@ def test_lockstep_bus_run_equals_offline(tmp_path: Path, text_or_file: str) -> N
         fate_unusable = c["unusable_packets"]
         assert fate_unusable == int(np.count_nonzero(
             ~(ref.usable_sc if ch == "sensor_to_controller" else ref.usable_ca)))
+
+
+def test_two_buses_with_the_injector_as_gateway(tmp_path: Path) -> None:
+    scenario = scenario_from_toml(FAULTS)
+    frames = run_virtual(scenario, tmp_path, gateway=True)
+    ref = offline(scenario)
+    ours = json.loads((tmp_path / "plant.json").read_text())["metrics"]
+    m, _ = summarise(ref.metrics(scenario.weights))
+    for key in ("sma", "sd", "td", "u_rms", "j"):
+        assert ours[key] == pytest.approx(getattr(m, key), rel=1e-9, abs=1e-12), key
+    # On the plant's bus: no SENSOR_STATE_RX (they went to the controller's bus).
+    codec = Codec()
+    ids = {f.arbitration_id for f in frames}
+    assert codec.frame_id("SENSOR_STATE_A_RX") not in ids
+    assert codec.frame_id("ACTUATOR_CMD_RX") in ids and codec.frame_id("SENSOR_STATE_A_TX") in ids

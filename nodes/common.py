@@ -194,6 +194,11 @@ class NodeIO:
             log.debug("%s: rejected frame: %s", self.node.name, result.detail)
         return msg, result
 
+    def drain(self, handle: Callable[[can.Message, DecodeResult], None]) -> None:
+        """Handle every frame already received (a late realtime tick must not skip them)."""
+        while (got := self.receive(0.0)) is not None:
+            handle(*got)
+
     def wait_for(
         self, done: Callable[[], bool], handle: Callable[[can.Message, DecodeResult], None],
         timeout: float, what: str,

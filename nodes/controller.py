@@ -155,6 +155,7 @@ class ControllerNode:
                         self.handle(*got)
                 if self.timing.mark(target, time.monotonic()):
                     io.deadline_misses += 1
+                io.drain(self.handle)
                 self.compute(k)
                 io.status(NodeState.RUNNING, k, force=False)
         write_json(self.run_dir, "controller.json", {

@@ -158,6 +158,7 @@ class PlantNode:
                         self.handle(*got)
                 if self.timing.mark(target, time.monotonic()):
                     io.deadline_misses += 1
+                io.drain(self.handle)
                 self._publish(k)
                 self._apply(k)
                 io.status(tick=k, force=False)

@@ -1,0 +1,132 @@
+"""End to end on real SocketCAN: four processes, lockstep and realtime, candump beside.
+
+Native vcan0 when this kernel has it; else the qemu VM of scripts/vcan_vm.sh (this
+project's machines: the kernel is built without CAN).  In CI the test must run: a
+missing qemu is a failure there, a skip elsewhere.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from netsusp_core.protocol import Codec
+from nodes.launch import socketcan_state
+
+pytestmark = pytest.mark.vcan
+ROOT = Path(__file__).resolve().parent.parent
+
+# 300 ticks with drops, random delays, late frames, duplicates, corruption, bursts and
+# one outage of the sensor channel.
+LOCKSTEP = """
+name = "e2e_lockstep"
+seed = 5
+duration_s = 30.0
+sample_period_s = 0.1
+controller = "paper_ts"
+mode = "lockstep"
+[road]
+class = "C"
+coupling = "continuous"
+[sensor_to_controller]
+delay_bound_s = 0.3
+delivery_probability = 0.9
+late_probability = 0.05
+duplicate_probability = 0.05
+corruption_probability = 0.03
+outages = [{ start_s = 12.0, end_s = 14.0 }]
+[controller_to_actuator]
+delay_bound_s = 0.4
+loss_model = "gilbert_elliott"
+gilbert_elliott = { p_good_to_bad = 0.05, p_bad_to_good = 0.4, loss_good = 0.02, loss_bad = 0.8 }
+late_probability = 0.03
+duplicate_probability = 0.05
+"""
+
+
+@pytest.fixture(scope="module")
+def session() -> Path:
+    out = ROOT / "results" / f"test-socketcan-{uuid.uuid4().hex[:8]}"
+    out.mkdir(parents=True)
+    (out / "lockstep.toml").write_text(LOCKSTEP)
+    cmd = [sys.executable, str(ROOT / "tests" / "socketcan_session.py"), str(out)]
+    if socketcan_state("vcan0") != "ok":
+        if shutil.which("qemu-system-x86_64") is None:
+            if os.environ.get("CI"):
+                pytest.fail("no SocketCAN and no qemu: CI must install qemu (scripts/ci_install.sh)")
+            pytest.skip("no SocketCAN here and qemu is not installed (scripts/ci_install.sh)")
+        cmd = [str(ROOT / "scripts" / "vcan_vm.sh"), *cmd]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def _summary(out: Path) -> dict:
+    return json.loads((out / "session.json").read_text())
+
+
+def test_lockstep_run_equals_offline_and_exits_cleanly(session: Path) -> None:
+    s = _summary(session)
+    assert s["lockstep"]["rc"] == 0, s["lockstep"]["stderr"]
+    m = json.loads((session / "lockstep" / "metrics.json").read_text())
+    assert m["plant"]["ticks"] == 300
+    for key, rel in m["relative_difference"].items():
+        assert rel < 1e-9, (key, rel)
+    assert m["bus"]["pds"] == m["offline"]["pds"]
+    assert not s["leftover_processes"], s["leftover_processes"]
+
+
+def test_bus_log_frame_counts_agree_with_fault_stats(session: Path) -> None:
+    codec = Codec()
+    log = (session / "lockstep" / "bus.log").read_text().splitlines()
+    ids = [int(ln.split()[2].split("#")[0], 16) for ln in log if ln.startswith("(")]
+    inj = json.loads((session / "lockstep" / "metrics.json").read_text())["injector"]
+    for ch, names in (("sensor_to_controller", ("SENSOR_STATE_A", "SENSOR_STATE_B", "ROAD")),
+                      ("controller_to_actuator", ("ACTUATOR_CMD",))):
+        tx = sum(ids.count(codec.frame_id(f"{n}_TX")) for n in names)
+        rx = sum(ids.count(codec.frame_id(f"{n}_RX")) for n in names)
+        c = inj[ch]
+        assert tx == c["seen"] == 300 * len(names)
+        assert rx == tx - c["dropped"] + c["duplicated"]
+    # The last FAULT_STATS frames on the bus carry the same totals.
+    fault_id = codec.frame_id("FAULT_STATS")
+    last = {}
+    for msg in can.LogReader(str(session / "lockstep" / "bus.log")):
+        if msg.arbitration_id == fault_id:
+            rec = codec.decode(msg, check=False).record
+            last[int(rec.channel)] = rec
+    for i, ch in enumerate(("sensor_to_controller", "controller_to_actuator")):
+        assert last[i].dropped == inj[ch]["dropped"]
+        assert last[i].duplicated == inj[ch]["duplicated"]
+        assert last[i].corrupted == inj[ch]["corrupted"]
+
+
+def test_candump_sees_frames_and_cantools_decodes_them(session: Path) -> None:
+    s = _summary(session)
+    assert s["candump"], "candump (can-utils) missing in the SocketCAN environment"
+    assert s["cantools_decode_rc"] == 0
+    text = (session / "candump_decoded.txt").read_text()
+    ticks = [int(t) for t in re.findall(r"SYNC\([^)]*?TICK: (\d+) tick", text)]
+    assert ticks[:3] == [0, 1, 2] and max(ticks) == 299
+    assert "SENSOR_STATE_A_TX(" in text and "ACTUATOR_CMD_RX(" in text
+
+
+def test_realtime_smoke_run_reports_jitter_and_misses(session: Path) -> None:
+    s = _summary(session)
+    assert s["realtime"]["rc"] == 0, s["realtime"]["stderr"]
+    m = json.loads((session / "realtime" / "metrics.json").read_text())
+    t = m["plant"]["timing"]
+    assert t["events"] == 300  # 3 s at T = 10 ms
+    assert np.isfinite(t["interval_std_ms"]) and "deadline_misses" in t
+    assert "deadline_misses" in m["controller"]
+    assert np.isfinite(m["bus"]["j"])

@@ -26,8 +26,10 @@ def run(repeats: int = 3) -> tuple[str, dict[str, float], str]:
         where = "the qemu VM (TCG software emulation) of scripts/vcan_vm.sh"
     subprocess.run(cmd, cwd=ROOT, check=True)
     rows = json.loads(out.read_text())
-    note = (f"Measured on {where}, all figures in the same environment and run. The lockstep "
-            "rate is bounded by process wake-ups per tick (six hops through four processes), "
-            "so it is read as a ratio to the raw two-process round-trip rate. Bus load of the "
-            "message set on 500 kbit/s: docs/protocol.md (4.4 % at T = 0.1 s, 33.5 % at 10 ms).")
+    note = (
+        f"Measured on {where}, all figures in the same environment and run. The lockstep "
+        "rate is bounded by process wake-ups per tick (six hops through four processes), "
+        "so it is read as a ratio to the raw two-process round-trip rate. Bus load of the "
+        "message set on 500 kbit/s: docs/protocol.md (4.4 % at T = 0.1 s, 33.5 % at 10 ms)."
+    )
     return ("Nodes on SocketCAN", rows, note)

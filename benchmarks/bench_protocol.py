@@ -48,9 +48,7 @@ def _decoder(codec: Codec, assemble: bool) -> Callable[[int], None]:
     # 15 consecutive samples: replaying them in a loop is an unbroken counter
     # sequence (0..14, 0..), so every check returns OK.
     sender = Codec(fast=True)
-    samples: list[tuple[can.Message, ...]] = [
-        sender.encode(SensorState(k, _X)) for k in range(15)
-    ]
+    samples: list[tuple[can.Message, ...]] = [sender.encode(SensorState(k, _X)) for k in range(15)]
     assembler = SampleAssembler()
     stream = itertools.cycle(samples)  # persists across calls: the sequence never breaks
 
@@ -69,8 +67,7 @@ def _decoder(codec: Codec, assemble: bool) -> Callable[[int], None]:
     return decode
 
 
-_VALUES = {"E2E_CRC": 0, "E2E_COUNTER": 0, "STAMP": 1, "X1_SUSP_DEFL": 0.01,
-           "X2_TYRE_DEFL": -0.02}
+_VALUES = {"E2E_CRC": 0, "E2E_COUNTER": 0, "STAMP": 1, "X1_SUSP_DEFL": 0.01, "X2_TYRE_DEFL": -0.02}
 
 
 def _raw(codec: Codec, what: str) -> Callable[[int], None]:
@@ -96,8 +93,10 @@ def _raw(codec: Codec, what: str) -> Callable[[int], None]:
             fast.decode(data)
 
     funcs: dict[str, Callable[[int], None]] = {
-        "cantools_encode": cantools_encode, "cantools_decode": cantools_decode,
-        "fast_encode": fast_encode, "fast_decode": fast_decode,
+        "cantools_encode": cantools_encode,
+        "cantools_decode": cantools_decode,
+        "fast_encode": fast_encode,
+        "fast_decode": fast_decode,
     }
     return funcs[what]
 

@@ -88,11 +88,13 @@ def bench_engine(repeats: int, n_seeds: int = 4096, n_ticks: int = 200) -> dict[
     ours = simulate(spec0, passive, realisation=real0).y[0]
     agree = float(np.max(np.abs(y_peer - ours)) / np.max(np.abs(ours)))
     return {
-        "closed loop seed-steps/s (paper_ts, m=(3,8), drops; pre-drawn realisation)": steps / t_loop,
+        "closed loop seed-steps/s (paper_ts, m=(3,8), drops; pre-drawn realisation)": steps
+        / t_loop,
         "closed loop seed-steps/s including drawing the realisation": steps / (t_loop + t_draw),
         "open loop seed-steps/s, netsusp engine": steps / t_open,
         "open loop seed-steps/s, scipy.signal.dlsim seed by seed": n_peer * n_ticks / t_peer,
-        "ratio engine / dlsim (open loop, same run)": (steps / t_open) / (n_peer * n_ticks / t_peer),
+        "ratio engine / dlsim (open loop, same run)": (steps / t_open)
+        / (n_peer * n_ticks / t_peer),
         "open-loop max relative difference engine vs dlsim": agree,
         "batch": float(n_seeds),
         "ticks": float(n_ticks),
@@ -147,20 +149,35 @@ def main(argv: list[str] | None = None) -> int:
     info = machine()
     sections: list[tuple[str, dict[str, float], str]] = []
     sys.stderr.write("bench: gain design ...\n")
-    sections.append(("Gain design (netsusp_core.design, p = 96 cosines)", bench_design(args.repeats),
-                     "Target: m_ca = 8 under 50 ms."))
+    sections.append(
+        (
+            "Gain design (netsusp_core.design, p = 96 cosines)",
+            bench_design(args.repeats),
+            "Target: m_ca = 8 under 50 ms.",
+        )
+    )
     sys.stderr.write("bench: engine ...\n")
-    sections.append(("Vectorised engine (netsusp_core.simulator)", bench_engine(args.repeats),
-                     "Target: >= 5,000,000 closed-loop seed-steps/s on one core (buffers and drops "
-                     "included). The peer is scipy.signal.dlsim run seed by seed on the open loop, "
-                     "the tool a user would reach for; both compute the same outputs (difference row)."))
+    sections.append(
+        (
+            "Vectorised engine (netsusp_core.simulator)",
+            bench_engine(args.repeats),
+            "Target: >= 5,000,000 closed-loop seed-steps/s on one core (buffers and drops "
+            "included). The peer is scipy.signal.dlsim run seed by seed on the open loop, "
+            "the tool a user would reach for; both compute the same outputs (difference row).",
+        )
+    )
     try:
         from benchmarks import bench_protocol
 
         sys.stderr.write("bench: protocol ...\n")
-        sections.append(("Protocol codec (one SENSOR_STATE sample)", bench_protocol.run(args.repeats),
-                         "Encode + E2E protect and decode + E2E check, cantools vs the fast path "
-                         "generated from the DBC at load time."))
+        sections.append(
+            (
+                "Protocol codec (one SENSOR_STATE sample)",
+                bench_protocol.run(args.repeats),
+                "Encode + E2E protect and decode + E2E check, cantools vs the fast path "
+                "generated from the DBC at load time.",
+            )
+        )
     except ImportError as exc:
         sys.stderr.write(f"bench: protocol benchmark unavailable ({exc})\n")
     try:
@@ -170,9 +187,17 @@ def main(argv: list[str] | None = None) -> int:
         sections.append(bench_nodes.run(3))
     except ImportError as exc:
         sys.stderr.write(f"bench: node benchmarks unavailable ({exc})\n")
-    lines = ["# Benchmarks", "", "Written by `make bench` (benchmarks/run.py). Medians of "
-             f"{args.repeats} repeats unless stated; ratios are measured in the same run.", "",
-             "## Machine", "", "| | |", "|---|---|"]
+    lines = [
+        "# Benchmarks",
+        "",
+        "Written by `make bench` (benchmarks/run.py). Medians of "
+        f"{args.repeats} repeats unless stated; ratios are measured in the same run.",
+        "",
+        "## Machine",
+        "",
+        "| | |",
+        "|---|---|",
+    ]
     lines += [f"| {k} | {v} |" for k, v in info.items()]
     for title, rows, note in sections:
         lines += ["", f"## {title}", "", note, ""] + _table(rows, _fmt)

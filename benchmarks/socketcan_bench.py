@@ -38,8 +38,9 @@ finally:
 def round_trips(n: int) -> float:
     echo = subprocess.Popen([sys.executable, "-c", ECHO], stdout=subprocess.PIPE, text=True)
     assert echo.stdout is not None and echo.stdout.readline().strip() == "ready"
-    bus = can.Bus(interface="socketcan", channel="vcan0",
-                  can_filters=[{"can_id": 0x5A1, "can_mask": 0x7FF}])
+    bus = can.Bus(
+        interface="socketcan", channel="vcan0", can_filters=[{"can_id": 0x5A1, "can_mask": 0x7FF}]
+    )
     try:
         msg = can.Message(arbitration_id=0x5A0, data=bytes(8), is_extended_id=False)
         for _ in range(20):  # warm up
@@ -59,9 +60,23 @@ def round_trips(n: int) -> float:
 
 
 def launch(scenario: str, run_id: str, out: Path) -> dict:
-    subprocess.run([sys.executable, "-m", "nodes.launch", "--scenario", scenario, "--results",
-                    str(out), "--run-id", run_id, "--no-vm"], cwd=ROOT, check=True,
-                   capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nodes.launch",
+            "--scenario",
+            scenario,
+            "--results",
+            str(out),
+            "--run-id",
+            run_id,
+            "--no-vm",
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    )
     return json.loads((out / run_id / "metrics.json").read_text())
 
 
@@ -70,8 +85,11 @@ def main(path: Path, repeats: int) -> int:
     rates = [round_trips(500) for _ in range(repeats)]
     m = launch(str(ROOT / "scenarios" / "table2_a.toml"), "bench-lockstep", out)
     ticks = m["plant"]["ticks"]
-    frames = sum(1 for ln in (out / "bench-lockstep" / "bus.log").read_text().splitlines()
-                 if ln.startswith("("))
+    frames = sum(
+        1
+        for ln in (out / "bench-lockstep" / "bus.log").read_text().splitlines()
+        if ln.startswith("(")
+    )
     rate_lockstep = ticks / m["plant"]["tick_loop_wall_s"]
     rt = launch(str(ROOT / "scenarios" / "realtime_10ms.toml"), "bench-realtime", out)
     lat = rt["plant"]["truth_to_command_latency_ms"]
@@ -83,8 +101,9 @@ def main(path: Path, repeats: int) -> int:
         "realtime T=10 ms: PLANT_TRUTH -> ACTUATOR_CMD_RX latency median [ms]": lat["median"],
         "realtime T=10 ms: latency p99 [ms]": lat["p99"],
         "realtime T=10 ms: plant deadline misses (of 300 ticks)": rt["plant"]["deadline_misses"],
-        "realtime T=10 ms: SYNC interval std at the controller [ms]":
-            rt.get("controller", {}).get("sync_intervals", {}).get("std_ms", float("nan")),
+        "realtime T=10 ms: SYNC interval std at the controller [ms]": rt.get("controller", {})
+        .get("sync_intervals", {})
+        .get("std_ms", float("nan")),
     }
     path.write_text(json.dumps(result, indent=1))
     return 0

@@ -412,6 +412,19 @@ def _z_law_history(system: NetworkedSystem, Kz: FloatArray) -> FloatArray:
     return Ku
 
 
+def _z_law(system: NetworkedSystem, sol: LQSolution, name: str, predictor: Predictor) -> ControlLaw:
+    """The runtime law of a design in z: u = -K z(k) - Kw w(k), z from (10)."""
+    return ControlLaw(
+        name=name,
+        Kx=sol.K[0].copy(),
+        Ku=_z_law_history(system, sol.K),
+        Kw=sol.Kw[0].copy(),
+        predictor=predictor,
+        m_sc=system.m_sc,
+        m_ca=system.m_ca,
+    )
+
+
 def _design_paper(system: NetworkedSystem, predictor: Predictor) -> Design:
     pw = paper_weights(system)
     C, Q = system.plant.C, system.weights.Q
@@ -427,15 +440,8 @@ def _design_paper(system: NetworkedSystem, predictor: Predictor) -> Design:
         pw.Qwu,
         pw.R_tilde,
     )
-    law = ControlLaw(
-        name="paper" if predictor is Predictor.NOMINAL_AGE else "paper_ts",
-        Kx=sol.K[0].copy(),
-        Ku=_z_law_history(system, sol.K),
-        Kw=sol.Kw[0].copy(),
-        predictor=predictor,
-        m_sc=system.m_sc,
-        m_ca=system.m_ca,
-    )
+    name = "paper" if predictor is Predictor.NOMINAL_AGE else "paper_ts"
+    law = _z_law(system, sol, name, predictor)
     extras = {
         "B_bar": pw.B_bar,
         "Qzu": pw.Qzu,
@@ -478,16 +484,9 @@ def _design_exact_z(system: NetworkedSystem, predictor: Predictor) -> Design:
     sol = solve_lq_exosystem(
         system.A, w["B_bar"], system.Dw, system.exo.G, w["Qss"], w["S"], w["Nsw"], w["Swu"], w["R"]
     )
-    law = ControlLaw(
-        name="exact_z",
-        Kx=sol.K[0].copy(),
-        Ku=_z_law_history(system, sol.K),
-        Kw=sol.Kw[0].copy(),
-        predictor=predictor,
-        m_sc=system.m_sc,
-        m_ca=system.m_ca,
+    return Design(
+        law=_z_law(system, sol, "exact_z", predictor), solution=sol, system=system, extras=w
     )
-    return Design(law=law, solution=sol, system=system, extras=w)
 
 
 def _design_exact_augmented(system: NetworkedSystem, predictor: Predictor) -> Design:

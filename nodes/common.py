@@ -31,7 +31,7 @@ import numpy as np
 
 from netsusp_core.errors import BusError, BusTimeoutError, NetsuspError
 from netsusp_core.protocol import Codec, DecodeResult, NodeId, NodeState, NodeStatus
-from netsusp_core.scenario import Scenario, load_scenario
+from netsusp_core.scenario import load_scenario
 
 __all__ = [
     "add_common_arguments",
@@ -59,21 +59,24 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """python-can's standard bus options plus the scenario and the run directory."""
     parser.add_argument("--scenario", required=True, help="scenario TOML file")
     parser.add_argument(
-        "--interface", "-i", default=None,
+        "--interface",
+        "-i",
+        default=None,
         help="python-can interface (default: $CAN_INTERFACE or config file, else socketcan)",
     )
     parser.add_argument(
-        "--channel", "-c", default=None,
+        "--channel",
+        "-c",
+        default=None,
         help="CAN channel (default: $CAN_CHANNEL or config file, else vcan0)",
     )
     parser.add_argument("--bitrate", "-b", type=int, default=None, help="bit rate [bit/s]")
     parser.add_argument(
-        "--bus-config", default=None,
+        "--bus-config",
+        default=None,
         help="python-can configuration file (as ~/.canrc; also $CAN_CONFIG)",
     )
-    parser.add_argument(
-        "--bus-kwargs", default=None, help="extra bus arguments as a JSON object"
-    )
+    parser.add_argument("--bus-kwargs", default=None, help="extra bus arguments as a JSON object")
     parser.add_argument("--run-dir", default=None, help="directory for this node's outputs")
     parser.add_argument("--log-level", default=os.environ.get("NETSUSP_LOG_LEVEL", "INFO"))
 
@@ -100,8 +103,11 @@ def open_bus(args: argparse.Namespace, can_filters: list[dict[str, Any]] | None)
     channel = config.get("channel") or "vcan0"
     try:
         return can.Bus(
-            interface=interface, channel=channel, can_filters=can_filters,
-            receive_own_messages=False, **kwargs,
+            interface=interface,
+            channel=channel,
+            can_filters=can_filters,
+            receive_own_messages=False,
+            **kwargs,
         )
     except (OSError, can.CanError, ValueError, ImportError) as exc:
         hint = ""
@@ -165,8 +171,14 @@ class NodeIO:
         Set by a signal handler or a test to end the node's loop cleanly.
     """
 
-    def __init__(self, bus: can.BusABC, node: NodeId, codec: Codec, stop: threading.Event,
-                 other_buses: Sequence[can.BusABC] = ()):
+    def __init__(
+        self,
+        bus: can.BusABC,
+        node: NodeId,
+        codec: Codec,
+        stop: threading.Event,
+        other_buses: Sequence[can.BusABC] = (),
+    ):
         self.bus = bus
         self.node = node
         self.codec = codec
@@ -200,8 +212,11 @@ class NodeIO:
             handle(*got)
 
     def wait_for(
-        self, done: Callable[[], bool], handle: Callable[[can.Message, DecodeResult], None],
-        timeout: float, what: str,
+        self,
+        done: Callable[[], bool],
+        handle: Callable[[can.Message, DecodeResult], None],
+        timeout: float,
+        what: str,
     ) -> None:
         """Handle frames until ``done()``; BusTimeoutError naming ``what`` after ``timeout``."""
         deadline = time.monotonic() + timeout
@@ -227,7 +242,9 @@ class NodeIO:
                     bus.send(f, timeout=0.5)
                     break
                 except can.CanOperationError as exc:
-                    if getattr(exc, "error_code", None) == errno.ENOBUFS or "No buffer space" in str(exc):
+                    if getattr(
+                        exc, "error_code", None
+                    ) == errno.ENOBUFS or "No buffer space" in str(exc):
                         time.sleep(0.0005 * (attempt + 1))
                         continue
                     self.bus_errors += 1
@@ -236,8 +253,9 @@ class NodeIO:
                 self.bus_errors += 1
                 raise BusError(f"{self.node.name}: TX queue full for 10 s (ENOBUFS)")
 
-    def status(self, state: NodeState | None = None, tick: int | None = None, *,
-               force: bool = True) -> None:
+    def status(
+        self, state: NodeState | None = None, tick: int | None = None, *, force: bool = True
+    ) -> None:
         """Publish NODE_STATUS (every call when ``force``, else at most every 100 ms)."""
         now = time.monotonic()
         if not force and now - self._last_status < STATUS_PERIOD_S:
@@ -247,10 +265,18 @@ class NodeIO:
             self.state = state
         if tick is not None:
             self.tick = tick
-        self.send(self.codec.encode(NodeStatus(
-            self.node, self.state, self.tick, e2e_errors=self.e2e_errors,
-            deadline_misses=self.deadline_misses, bus_errors=self.bus_errors,
-        )))
+        self.send(
+            self.codec.encode(
+                NodeStatus(
+                    self.node,
+                    self.state,
+                    self.tick,
+                    e2e_errors=self.e2e_errors,
+                    deadline_misses=self.deadline_misses,
+                    bus_errors=self.bus_errors,
+                )
+            )
+        )
 
     def close(self) -> None:
         """Stop the Notifier (before the caller shuts the bus down)."""
@@ -286,7 +312,8 @@ def node_main(
         add_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(
-        level=args.log_level.upper(), stream=sys.stderr,
+        level=args.log_level.upper(),
+        stream=sys.stderr,
         format=f"%(asctime)s {name:10s} %(levelname)s %(message)s",
     )
     try:

@@ -60,13 +60,25 @@ from nodes.common import (
 
 
 def filters(codec: Codec) -> list[dict[str, int | bool]]:
-    return codec.can_filters("SYNC", "SENSOR_STATE_A_RX", "SENSOR_STATE_B_RX", "ROAD_RX",
-                             "FAULT_STATS", "NODE_STATUS_PLANT")
+    return codec.can_filters(
+        "SYNC",
+        "SENSOR_STATE_A_RX",
+        "SENSOR_STATE_B_RX",
+        "ROAD_RX",
+        "FAULT_STATS",
+        "NODE_STATUS_PLANT",
+    )
 
 
 class ControllerNode:
-    def __init__(self, bus: can.BusABC, scenario: Scenario, stop: threading.Event,
-                 run_dir: Path | None = None, args: object = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        scenario: Scenario,
+        stop: threading.Event,
+        run_dir: Path | None = None,
+        args: object = None,
+    ) -> None:
         self.system = scenario.system()
         self.design = scenario.design(self.system)
         self.io = NodeIO(bus, NodeId.CONTROLLER, Codec(max_delta_counter=MAX_DELTA_COUNTER), stop)
@@ -76,8 +88,11 @@ class ControllerNode:
         self.run_dir = run_dir
         self.buffer1 = PlayoutBuffer(self.m_sc, 5)  # [x1..x4, v]
         self.controller = Controller(self.system, self.design.law, 1)
-        self.observer = (RoadObserver(self.system.exo, self.m_sc)
-                         if scenario.road_information == "observer" else None)
+        self.observer = (
+            RoadObserver(self.system.exo, self.m_sc)
+            if scenario.road_information == "observer"
+            else None
+        )
         phases = draw_phases(stream_rng(scenario.seed, "road"), self.system.exo.p)
         self.road = ExosystemState(self.system.exo, phases)  # paper mode: w(k) known
         self.assembler = SampleAssembler(max_pending=self.m_sc + 4)
@@ -139,13 +154,21 @@ class ControllerNode:
         for k in range(self.N):
             io.tick = k
             if self.lockstep:
-                io.wait_for(lambda k=k: self.sc_barriers >= k + 1, self._handle_waiting,
-                            BARRIER_TIMEOUT_S, f"FAULT_STATS(sensor->controller) of tick {k}")
+                io.wait_for(
+                    lambda k=k: self.sc_barriers >= k + 1,
+                    self._handle_waiting,
+                    BARRIER_TIMEOUT_S,
+                    f"FAULT_STATS(sensor->controller) of tick {k}",
+                )
                 self.compute(k)
                 io.status(NodeState.RUNNING, k)  # lockstep: "controller done with tick k"
             else:
-                io.wait_for(lambda k=k: k in self.sync_at or self.plant_done,
-                            self._handle_waiting, BARRIER_TIMEOUT_S, f"SYNC({k})")
+                io.wait_for(
+                    lambda k=k: k in self.sync_at or self.plant_done,
+                    self._handle_waiting,
+                    BARRIER_TIMEOUT_S,
+                    f"SYNC({k})",
+                )
                 if self.plant_done:
                     break
                 target = self.sync_at.pop(k) + self.T / 2
@@ -158,16 +181,25 @@ class ControllerNode:
                 io.drain(self.handle)
                 self.compute(k)
                 io.status(NodeState.RUNNING, k, force=False)
-        write_json(self.run_dir, "controller.json", {
-            "controller": self.design.law.name, "road_information":
-                "observer" if self.observer is not None else "paper",
-            "buffer1": self.receive_status | {"fresh_releases": int(self.buffer1.fresh_count[0])},
-            "e2e_errors": io.e2e_errors, "deadline_misses": io.deadline_misses,
-            "rejected": {k.value: v for k, v in io.codec.rejected.items()},
-            "timing": self.timing.summary() if not self.lockstep else {},
-            "sync_intervals": {"std_ms": float(np.std(self.timing.intervals) * 1e3)
-                               if self.timing.intervals else 0.0},
-        })
+        write_json(
+            self.run_dir,
+            "controller.json",
+            {
+                "controller": self.design.law.name,
+                "road_information": "observer" if self.observer is not None else "paper",
+                "buffer1": self.receive_status
+                | {"fresh_releases": int(self.buffer1.fresh_count[0])},
+                "e2e_errors": io.e2e_errors,
+                "deadline_misses": io.deadline_misses,
+                "rejected": {k.value: v for k, v in io.codec.rejected.items()},
+                "timing": self.timing.summary() if not self.lockstep else {},
+                "sync_intervals": {
+                    "std_ms": float(np.std(self.timing.intervals) * 1e3)
+                    if self.timing.intervals
+                    else 0.0
+                },
+            },
+        )
 
     def _handle_waiting(self, msg: can.Message, res: DecodeResult) -> None:
         self.handle(msg, res)

@@ -61,8 +61,11 @@ def filters(codec: Codec) -> list[dict[str, int | bool]]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--gateway-channel", default=None,
-                        help="second bus (controller side): run as a gateway between the two")
+    parser.add_argument(
+        "--gateway-channel",
+        default=None,
+        help="second bus (controller side): run as a gateway between the two",
+    )
 
 
 @dataclass
@@ -74,8 +77,11 @@ class Channel:
     m: int
     jitter_s: float
     queue: list[tuple[float, int, can.Message]] = field(default_factory=list)
-    counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
-        ("seen", "forwarded", "dropped", "delayed", "late", "corrupted", "duplicated"), 0))
+    counts: dict[str, int] = field(
+        default_factory=lambda: dict.fromkeys(
+            ("seen", "forwarded", "dropped", "delayed", "late", "corrupted", "duplicated"), 0
+        )
+    )
 
     def stats(self) -> FaultStats:
         c = self.counts
@@ -83,29 +89,60 @@ class Channel:
 
 
 class InjectorNode:
-    def __init__(self, bus: can.BusABC, scenario: Scenario, stop: threading.Event,
-                 run_dir: Path | None = None, args: argparse.Namespace | None = None,
-                 controller_bus: can.BusABC | None = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        scenario: Scenario,
+        stop: threading.Event,
+        run_dir: Path | None = None,
+        args: argparse.Namespace | None = None,
+        controller_bus: can.BusABC | None = None,
+    ) -> None:
         if controller_bus is None and args is not None and args.gateway_channel:
-            controller_bus = open_bus(argparse.Namespace(**{**vars(args), "channel":
-                                      args.gateway_channel}), filters(Codec()))
+            controller_bus = open_bus(
+                argparse.Namespace(**{**vars(args), "channel": args.gateway_channel}),
+                filters(Codec()),
+            )
         #: Gateway mode: the controller's bus (None: one bus for everybody).
         self.controller_bus = controller_bus
         self.extra_buses = (controller_bus,) if controller_bus is not None else ()
-        self.io = NodeIO(bus, NodeId.INJECTOR, Codec(max_delta_counter=MAX_DELTA_COUNTER), stop,
-                         other_buses=self.extra_buses)
+        self.io = NodeIO(
+            bus,
+            NodeId.INJECTOR,
+            Codec(max_delta_counter=MAX_DELTA_COUNTER),
+            stop,
+            other_buses=self.extra_buses,
+        )
         self.T, self.N = scenario.sample_period_s, scenario.n_ticks
         self.lockstep = scenario.mode == "lockstep"
         self.run_dir = run_dir
         seed = scenario.seed
-        self.sc = Channel(FaultChannel.SENSOR_TO_CONTROLLER, sample_channel(
-            scenario.sensor_to_controller.model, stream_rng(seed, "sensor_to_controller"),
-            self.N, self.T), scenario.m_sc, scenario.sensor_to_controller.realtime_jitter_ms / 1e3)
-        self.ca = Channel(FaultChannel.CONTROLLER_TO_ACTUATOR, sample_channel(
-            scenario.controller_to_actuator.model, stream_rng(seed, "controller_to_actuator"),
-            self.N, self.T), scenario.m_ca, scenario.controller_to_actuator.realtime_jitter_ms / 1e3)
+        self.sc = Channel(
+            FaultChannel.SENSOR_TO_CONTROLLER,
+            sample_channel(
+                scenario.sensor_to_controller.model,
+                stream_rng(seed, "sensor_to_controller"),
+                self.N,
+                self.T,
+            ),
+            scenario.m_sc,
+            scenario.sensor_to_controller.realtime_jitter_ms / 1e3,
+        )
+        self.ca = Channel(
+            FaultChannel.CONTROLLER_TO_ACTUATOR,
+            sample_channel(
+                scenario.controller_to_actuator.model,
+                stream_rng(seed, "controller_to_actuator"),
+                self.N,
+                self.T,
+            ),
+            scenario.m_ca,
+            scenario.controller_to_actuator.realtime_jitter_ms / 1e3,
+        )
         # Realtime jitter only (lockstep is exact): its own seeded stream.
-        self.jitter_rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(99,))))
+        self.jitter_rng = np.random.Generator(
+            np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(99,)))
+        )
         self.seq = itertools.count()
         self.phase_done = {NodeId.SENSOR: -1, NodeId.CONTROLLER: -1}
         self.plant_done = False
@@ -121,7 +158,9 @@ class InjectorNode:
             node, tick = res.record.node, res.record.tick
             if node is NodeId.PLANT:
                 self.plant_done = tick >= self.N
-            elif self.lockstep and res.record.state is NodeState.RUNNING and node in self.phase_done:
+            elif (
+                self.lockstep and res.record.state is NodeState.RUNNING and node in self.phase_done
+            ):
                 # RUNNING + tick k = "done with tick k" (startup announcements say STARTING)
                 if tick == self.phase_done[node] + 1:
                     self.phase_done[node] = tick
@@ -213,17 +252,22 @@ class InjectorNode:
             self.flush(ch, float("inf"))
         self.broadcast(self.sc.stats())
         self.broadcast(self.ca.stats())
-        write_json(self.run_dir, "injector.json", {
-            "sensor_to_controller": self.sc.counts | {
-                "unusable_packets": int((~self.sc.fate.usable).sum())},
-            "controller_to_actuator": self.ca.counts | {
-                "unusable_packets": int((~self.ca.fate.usable).sum())},
-        })
+        write_json(
+            self.run_dir,
+            "injector.json",
+            {
+                "sensor_to_controller": self.sc.counts
+                | {"unusable_packets": int((~self.sc.fate.usable).sum())},
+                "controller_to_actuator": self.ca.counts
+                | {"unusable_packets": int((~self.ca.fate.usable).sum())},
+            },
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
-    return node_main("injector", __doc__.splitlines()[0], InjectorNode, filters, argv,
-                     add_arguments)
+    return node_main(
+        "injector", __doc__.splitlines()[0], InjectorNode, filters, argv, add_arguments
+    )
 
 
 if __name__ == "__main__":

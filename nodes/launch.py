@@ -55,7 +55,10 @@ def socketcan_state(channel: str) -> str:
     try:
         s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)  # type: ignore[attr-defined]
     except (OSError, AttributeError) as exc:
-        if isinstance(exc, AttributeError) or exc.errno in (errno.EAFNOSUPPORT, errno.EPROTONOSUPPORT):
+        if isinstance(exc, AttributeError) or exc.errno in (
+            errno.EAFNOSUPPORT,
+            errno.EPROTONOSUPPORT,
+        ):
             return "no-socketcan"
         raise
     try:
@@ -93,16 +96,22 @@ class Progress(can.Listener):
     def line(self) -> str:
         drops = sum(f.dropped for f in self.faults.values())
         n = max(self.count, 1)
-        return (f"tick {max(self.tick, 0):5d}/{self.n}  dropped frames {drops:5d}  "
-                f"running RMS SD {math.sqrt(self.sd2 / n):.5f} m  TD {math.sqrt(self.td2 / n):.5f} m")
+        return (
+            f"tick {max(self.tick, 0):5d}/{self.n}  dropped frames {drops:5d}  "
+            f"running RMS SD {math.sqrt(self.sd2 / n):.5f} m  TD {math.sqrt(self.td2 / n):.5f} m"
+        )
 
 
 def offline_prediction(scenario: Scenario, road_information: str | None = None) -> dict[str, float]:
     spec = scenario.loop_spec()
     law = scenario.design(spec.system).law
     res = simulate(
-        spec, law, seeds=[scenario.seed], quantise_state=state_quantiser(),
-        quantise_force=force_quantiser(), quantise_road=road_quantiser(),
+        spec,
+        law,
+        seeds=[scenario.seed],
+        quantise_state=state_quantiser(),
+        quantise_force=force_quantiser(),
+        quantise_road=road_quantiser(),
         road_information=road_information or scenario.road_information,
     )
     m, _ = summarise(res.metrics(scenario.weights))
@@ -133,21 +142,35 @@ def run(args: argparse.Namespace) -> int:
         if os.environ.get("NETSUSP_IN_VM") or args.no_vm:
             log.error("this kernel has no SocketCAN (AF_CAN unsupported)")
             return 3
-        print("netsusp: this kernel has no SocketCAN; running the nodes inside a qemu VM "
-              "with real vcan (scripts/vcan_vm.sh, first boot builds the image)", flush=True)
-        cmd = [str(ROOT / "scripts" / "vcan_vm.sh"), sys.executable, "-m", "nodes.launch",
-               *sys.argv[1:]]
+        print(
+            "netsusp: this kernel has no SocketCAN; running the nodes inside a qemu VM "
+            "with real vcan (scripts/vcan_vm.sh, first boot builds the image)",
+            flush=True,
+        )
+        cmd = [
+            str(ROOT / "scripts" / "vcan_vm.sh"),
+            sys.executable,
+            "-m",
+            "nodes.launch",
+            *sys.argv[1:],
+        ]
         return subprocess.call(cmd)
     if state != "ok":
-        log.error("CAN interface %s is not available (scripts/setup_vcan.sh %s)", args.channel,
-                  args.channel)
+        log.error(
+            "CAN interface %s is not available (scripts/setup_vcan.sh %s)",
+            args.channel,
+            args.channel,
+        )
         return 3
     run_id = args.run_id or f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir = Path(args.results) / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
-    print(f"netsusp: scenario {scenario.name} ({scenario.mode}, {scenario.n_ticks} ticks of "
-          f"{scenario.sample_period_s} s, controller {scenario.controller}) on "
-          f"{args.interface}:{args.channel} -> {run_dir}", flush=True)
+    print(
+        f"netsusp: scenario {scenario.name} ({scenario.mode}, {scenario.n_ticks} ticks of "
+        f"{scenario.sample_period_s} s, controller {scenario.controller}) on "
+        f"{args.interface}:{args.channel} -> {run_dir}",
+        flush=True,
+    )
     bus = can.Bus(interface=args.interface, channel=args.channel)
     progress = Progress(scenario.n_ticks)
     logger = can.Logger(str(run_dir / "bus.log"))
@@ -162,14 +185,27 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         for name in NODES:
-            cmd = [sys.executable, "-m", f"nodes.{name}", "--scenario", str(args.scenario),
-                   "--interface", args.interface, "--channel", args.channel,
-                   "--run-dir", str(run_dir), "--log-level", args.log_level]
+            cmd = [
+                sys.executable,
+                "-m",
+                f"nodes.{name}",
+                "--scenario",
+                str(args.scenario),
+                "--interface",
+                args.interface,
+                "--channel",
+                args.channel,
+                "--run-dir",
+                str(run_dir),
+                "--log-level",
+                args.log_level,
+            ]
             err = (run_dir / f"{name}.log").open("wb")
             # Own session: a terminal Ctrl-C reaches the launcher, which stops the
             # nodes with SIGTERM in order and reaps them (no orphans).
-            procs[name] = subprocess.Popen(cmd, cwd=ROOT, stdout=err, stderr=err,
-                                           start_new_session=True)
+            procs[name] = subprocess.Popen(
+                cmd, cwd=ROOT, stdout=err, stderr=err, start_new_session=True
+            )
         last = 0.0
         tty = sys.stdout.isatty()
         while any(p.poll() is None for p in procs.values()):
@@ -207,17 +243,29 @@ def report(scenario: Scenario, run_dir: Path) -> int:
     plant = json.loads((run_dir / "plant.json").read_text())
     inj = json.loads((run_dir / "injector.json").read_text())
     ours = dict(plant["metrics"])
-    ours["pds"] = float(inj["sensor_to_controller"]["unusable_packets"]
-                        + inj["controller_to_actuator"]["unusable_packets"])
+    ours["pds"] = float(
+        inj["sensor_to_controller"]["unusable_packets"]
+        + inj["controller_to_actuator"]["unusable_packets"]
+    )
     pred = offline_prediction(scenario)
     other = "observer" if scenario.road_information == "paper" else "paper"
     pred_other = offline_prediction(scenario, other)
-    rel = {k: abs(ours[k] - pred[k]) / max(abs(pred[k]), 1e-300) for k in ("sma", "sd", "td", "u_rms", "j")}
+    rel = {
+        k: abs(ours[k] - pred[k]) / max(abs(pred[k]), 1e-300)
+        for k in ("sma", "sd", "td", "u_rms", "j")
+    }
     metrics: dict[str, Any] = {
-        "scenario": scenario.name, "mode": scenario.mode, "controller": scenario.controller,
-        "road_information": scenario.road_information, "seed": scenario.seed,
-        "bus": ours, "offline": pred, f"offline_{other}_mode": pred_other,
-        "relative_difference": rel, "plant": plant, "injector": inj,
+        "scenario": scenario.name,
+        "mode": scenario.mode,
+        "controller": scenario.controller,
+        "road_information": scenario.road_information,
+        "seed": scenario.seed,
+        "bus": ours,
+        "offline": pred,
+        f"offline_{other}_mode": pred_other,
+        "relative_difference": rel,
+        "plant": plant,
+        "injector": inj,
     }
     for name in ("sensor", "controller"):
         p = run_dir / f"{name}.json"
@@ -228,18 +276,24 @@ def report(scenario: Scenario, run_dir: Path) -> int:
     w = sys.stdout.write
     w(f"\n{'':16s} {'PDS':>6s} {'SMA':>10s} {'SD':>10s} {'TD':>10s} {'u':>9s} {'J':>12s}\n")
     for label, m in (("bus run", ours), ("offline", pred)):
-        w(f"{label:16s} {m['pds']:6.0f} {m['sma']:10.5f} {m['sd']:10.6f} {m['td']:10.6f} "
-          f"{m['u_rms']:9.3f} {m['j']:12.6g}\n")
-    w(f"{'max rel. diff':16s} {max(rel.values()):.2e}"
-      f"   (J in {other} mode, offline: {pred_other['j']:.6g})\n")
+        w(
+            f"{label:16s} {m['pds']:6.0f} {m['sma']:10.5f} {m['sd']:10.6f} {m['td']:10.6f} "
+            f"{m['u_rms']:9.3f} {m['j']:12.6g}\n"
+        )
+    w(
+        f"{'max rel. diff':16s} {max(rel.values()):.2e}"
+        f"   (J in {other} mode, offline: {pred_other['j']:.6g})\n"
+    )
     if scenario.mode == "realtime":
         t = plant["timing"]
-        w(f"realtime: plant SYNC lateness median {t['lateness_median_ms']:.2f} ms, p99 "
-          f"{t['lateness_p99_ms']:.2f} ms, max {t['lateness_max_ms']:.1f} ms; deadline misses "
-          f"plant {plant['deadline_misses']}, controller "
-          f"{metrics.get('controller', {}).get('deadline_misses', '?')}; truth->command latency "
-          f"median {plant['truth_to_command_latency_ms']['median']:.2f} ms, p99 "
-          f"{plant['truth_to_command_latency_ms']['p99']:.2f} ms\n")
+        w(
+            f"realtime: plant SYNC lateness median {t['lateness_median_ms']:.2f} ms, p99 "
+            f"{t['lateness_p99_ms']:.2f} ms, max {t['lateness_max_ms']:.1f} ms; deadline misses "
+            f"plant {plant['deadline_misses']}, controller "
+            f"{metrics.get('controller', {}).get('deadline_misses', '?')}; truth->command latency "
+            f"median {plant['truth_to_command_latency_ms']['median']:.2f} ms, p99 "
+            f"{plant['truth_to_command_latency_ms']['p99']:.2f} ms\n"
+        )
     w(f"wrote {run_dir}/: bus.log metrics.json timeseries.csv run.png and node logs\n")
     return 0
 
@@ -252,14 +306,22 @@ def plot_run(run_dir: Path, scenario: Scenario) -> None:
 
     data = np.genfromtxt(run_dir / "timeseries.csv", delimiter=",", names=True)
     fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
-    for ax, (key, label) in zip(axes, (("sma_m_s2", "SMA [m/s$^2$]"), ("sd_m", "SD [m]"),
-                                       ("td_m", "TD [m]"), ("u_applied_n", "u applied [N]")),
-                                strict=True):
+    for ax, (key, label) in zip(
+        axes,
+        (
+            ("sma_m_s2", "SMA [m/s$^2$]"),
+            ("sd_m", "SD [m]"),
+            ("td_m", "TD [m]"),
+            ("u_applied_n", "u applied [N]"),
+        ),
+        strict=True,
+    ):
         ax.plot(data["t_s"], data[key], lw=1.0)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-    axes[0].set_title(f"bus run {scenario.name}: {scenario.mode}, controller {scenario.controller}",
-                      fontsize=9)
+    axes[0].set_title(
+        f"bus run {scenario.name}: {scenario.mode}, controller {scenario.controller}", fontsize=9
+    )
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     fig.savefig(run_dir / "run.png", dpi=110)

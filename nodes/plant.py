@@ -60,14 +60,23 @@ PEERS = (NodeId.SENSOR, NodeId.CONTROLLER, NodeId.INJECTOR)
 
 def filters(codec: Codec) -> list[dict[str, int | bool]]:
     return codec.can_filters(
-        "ACTUATOR_CMD_RX", "FAULT_STATS", "NODE_STATUS_SENSOR", "NODE_STATUS_CONTROLLER",
+        "ACTUATOR_CMD_RX",
+        "FAULT_STATS",
+        "NODE_STATUS_SENSOR",
+        "NODE_STATUS_CONTROLLER",
         "NODE_STATUS_INJECTOR",
     )
 
 
 class PlantNode:
-    def __init__(self, bus: can.BusABC, scenario: Scenario, stop: threading.Event,
-                 run_dir: Path | None = None, args: object = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        scenario: Scenario,
+        stop: threading.Event,
+        run_dir: Path | None = None,
+        args: object = None,
+    ) -> None:
         self.scenario = scenario
         self.system = scenario.system()
         self.run_dir = run_dir
@@ -115,8 +124,9 @@ class PlantNode:
                 PlantTruth(k, (x[0], x[1], x[2], x[3]), self.road.velocity())
             )
         except EncodeError as exc:
-            raise NetsuspError(f"tick {k}: plant state leaves the DBC range ({exc}); "
-                               "the loop has diverged") from exc
+            raise NetsuspError(
+                f"tick {k}: plant state leaves the DBC range ({exc}); the loop has diverged"
+            ) from exc
         self.truth_sent_at[k] = time.monotonic()
         self.io.send(frames)
 
@@ -135,9 +145,12 @@ class PlantNode:
     def run(self) -> None:
         io = self.io
         io.status(NodeState.STARTING, 0)
-        io.wait_for(lambda: all(p in self.peers for p in PEERS),
-                    self._handle_and_announce, BARRIER_TIMEOUT_S,
-                    "NODE_STATUS of sensor, controller and injector (are they running?)")
+        io.wait_for(
+            lambda: all(p in self.peers for p in PEERS),
+            self._handle_and_announce,
+            BARRIER_TIMEOUT_S,
+            "NODE_STATUS of sensor, controller and injector (are they running?)",
+        )
         io.status(NodeState.RUNNING, 0)
         log.info("all nodes up: %d ticks of %g s, %s", self.N, self.T, self.scenario.mode)
         t0 = time.monotonic() + 0.05
@@ -146,8 +159,12 @@ class PlantNode:
             io.tick = k
             if self.lockstep:
                 self._publish(k)
-                io.wait_for(lambda k=k: self.ca_barriers >= k + 1, self.handle,
-                            BARRIER_TIMEOUT_S, f"FAULT_STATS(controller->actuator) of tick {k}")
+                io.wait_for(
+                    lambda k=k: self.ca_barriers >= k + 1,
+                    self.handle,
+                    BARRIER_TIMEOUT_S,
+                    f"FAULT_STATS(controller->actuator) of tick {k}",
+                )
                 self._apply(k)
                 io.status(tick=k)
             else:
@@ -173,29 +190,53 @@ class PlantNode:
     def write_outputs(self) -> None:
         m = run_metrics(self.y[None], self.u_applied[None], self.system.weights)[0]
         lat = np.array(self.latency_s) if self.latency_s else np.zeros(1)
-        write_json(self.run_dir, "plant.json", {
-            "metrics": m.as_dict(),
-            "ticks": self.N,
-            "tick_loop_wall_s": self.loop_wall_s,
-            "buffer2": self.receive_status | {"fresh_releases": int(self.buffer2.fresh_count[0])},
-            "timing": self.timing.summary(),
-            "deadline_misses": self.io.deadline_misses,
-            "e2e_errors": self.io.e2e_errors,
-            "truth_to_command_latency_ms": {
-                "median": float(np.median(lat) * 1e3), "p99": float(np.percentile(lat, 99) * 1e3),
-                "samples": len(self.latency_s),
+        write_json(
+            self.run_dir,
+            "plant.json",
+            {
+                "metrics": m.as_dict(),
+                "ticks": self.N,
+                "tick_loop_wall_s": self.loop_wall_s,
+                "buffer2": self.receive_status
+                | {"fresh_releases": int(self.buffer2.fresh_count[0])},
+                "timing": self.timing.summary(),
+                "deadline_misses": self.io.deadline_misses,
+                "e2e_errors": self.io.e2e_errors,
+                "truth_to_command_latency_ms": {
+                    "median": float(np.median(lat) * 1e3),
+                    "p99": float(np.percentile(lat, 99) * 1e3),
+                    "samples": len(self.latency_s),
+                },
             },
-        })
+        )
         if self.run_dir is None:
             return
         with (self.run_dir / "timeseries.csv").open("w", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
-            w.writerow(["t_s", "sma_m_s2", "sd_m", "td_m", "u_applied_n", "x1_m", "x2_m",
-                        "x3_m_s", "x4_m_s", "road_velocity_m_s"])
+            w.writerow(
+                [
+                    "t_s",
+                    "sma_m_s2",
+                    "sd_m",
+                    "td_m",
+                    "u_applied_n",
+                    "x1_m",
+                    "x2_m",
+                    "x3_m_s",
+                    "x4_m_s",
+                    "road_velocity_m_s",
+                ]
+            )
             for k in range(self.N):
-                w.writerow([f"{k * self.T:.6f}", *(f"{v:.9g}" for v in self.y[k]),
-                            f"{self.u_applied[k]:.9g}", *(f"{v:.9g}" for v in self.x[k]),
-                            f"{self.v[k]:.9g}"])
+                w.writerow(
+                    [
+                        f"{k * self.T:.6f}",
+                        *(f"{v:.9g}" for v in self.y[k]),
+                        f"{self.u_applied[k]:.9g}",
+                        *(f"{v:.9g}" for v in self.x[k]),
+                        f"{self.v[k]:.9g}",
+                    ]
+                )
 
 
 def main(argv: list[str] | None = None) -> int:

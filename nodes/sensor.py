@@ -32,13 +32,18 @@ from nodes.common import MAX_DELTA_COUNTER, NodeIO, TimingStats, node_main, writ
 
 
 def filters(codec: Codec) -> list[dict[str, int | bool]]:
-    return codec.can_filters("PLANT_TRUTH_A", "PLANT_TRUTH_B", "PLANT_TRUTH_C",
-                             "NODE_STATUS_PLANT")
+    return codec.can_filters("PLANT_TRUTH_A", "PLANT_TRUTH_B", "PLANT_TRUTH_C", "NODE_STATUS_PLANT")
 
 
 class SensorNode:
-    def __init__(self, bus: can.BusABC, scenario: Scenario, stop: threading.Event,
-                 run_dir: Path | None = None, args: object = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        scenario: Scenario,
+        stop: threading.Event,
+        run_dir: Path | None = None,
+        args: object = None,
+    ) -> None:
         self.io = NodeIO(bus, NodeId.SENSOR, Codec(max_delta_counter=MAX_DELTA_COUNTER), stop)
         self.N = scenario.n_ticks
         self.lockstep = scenario.mode == "lockstep"
@@ -57,8 +62,10 @@ class SensorNode:
             return
         self.timing.interval(time.monotonic())
         k = sample.stamp
-        self.io.send(self.io.codec.encode(SensorState(k, sample.x)) +
-                     self.io.codec.encode(RoadSample(k, sample.road_velocity)))
+        self.io.send(
+            self.io.codec.encode(SensorState(k, sample.x))
+            + self.io.codec.encode(RoadSample(k, sample.road_velocity))
+        )
         self.last_stamp = k
         self.io.tick = k
         # lockstep: RUNNING + tick k = "sensor done with tick k" (the injector's cue)
@@ -74,11 +81,16 @@ class SensorNode:
                 self.handle(*got)
             if self.last_stamp < 0:
                 self.io.status(force=False)  # keep announcing until the plant starts
-        write_json(self.run_dir, "sensor.json", {
-            "samples_sent": self.last_stamp + 1, "e2e_errors": self.io.e2e_errors,
-            "rejected": {k.value: v for k, v in self.io.codec.rejected.items()},
-            "plant_truth_arrivals": self.timing.summary(),
-        })
+        write_json(
+            self.run_dir,
+            "sensor.json",
+            {
+                "samples_sent": self.last_stamp + 1,
+                "e2e_errors": self.io.e2e_errors,
+                "rejected": {k.value: v for k, v in self.io.codec.rejected.items()},
+                "plant_truth_arrivals": self.timing.summary(),
+            },
+        )
 
 
 def main(argv: list[str] | None = None) -> int:

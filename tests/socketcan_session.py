@@ -30,12 +30,28 @@ def main(out: Path) -> int:
         time.sleep(0.5)
     t0 = time.monotonic()
     lock = subprocess.run(
-        [sys.executable, "-m", "nodes.launch", "--scenario", str(out / "lockstep.toml"),
-         "--results", str(out), "--run-id", "lockstep", "--no-vm"],
-        cwd=ROOT, capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "nodes.launch",
+            "--scenario",
+            str(out / "lockstep.toml"),
+            "--results",
+            str(out),
+            "--run-id",
+            "lockstep",
+            "--no-vm",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
     )
-    summary["lockstep"] = {"rc": lock.returncode, "stdout": lock.stdout[-4000:],
-                           "stderr": lock.stderr[-4000:], "wall_s": time.monotonic() - t0}
+    summary["lockstep"] = {
+        "rc": lock.returncode,
+        "stdout": lock.stdout[-4000:],
+        "stderr": lock.stderr[-4000:],
+        "wall_s": time.monotonic() - t0,
+    }
     if dump is not None:
         time.sleep(0.3)
         dump.terminate()
@@ -43,21 +59,41 @@ def main(out: Path) -> int:
         dump_file.close()
         dec = subprocess.run(
             [sys.executable, "-m", "cantools", "decode", str(ROOT / "dbc" / "netsusp.dbc")],
-            stdin=(out / "candump.log").open("rb"), capture_output=True,
+            stdin=(out / "candump.log").open("rb"),
+            capture_output=True,
         )
         (out / "candump_decoded.txt").write_bytes(dec.stdout)
         summary["cantools_decode_rc"] = dec.returncode
     summary["candump"] = bool(candump)
     t0 = time.monotonic()
     rt = subprocess.run(
-        [sys.executable, "-m", "nodes.launch", "--scenario", str(ROOT / "scenarios" / "realtime_10ms.toml"),
-         "--results", str(out), "--run-id", "realtime", "--no-vm"],
-        cwd=ROOT, capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "nodes.launch",
+            "--scenario",
+            str(ROOT / "scenarios" / "realtime_10ms.toml"),
+            "--results",
+            str(out),
+            "--run-id",
+            "realtime",
+            "--no-vm",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
     )
-    summary["realtime"] = {"rc": rt.returncode, "stdout": rt.stdout[-4000:],
-                           "stderr": rt.stderr[-4000:], "wall_s": time.monotonic() - t0}
-    left = subprocess.run(["pgrep", "-f", "-a", "nodes\\.(plant|sensor|controller|injector)"],
-                          capture_output=True, text=True)
+    summary["realtime"] = {
+        "rc": rt.returncode,
+        "stdout": rt.stdout[-4000:],
+        "stderr": rt.stderr[-4000:],
+        "wall_s": time.monotonic() - t0,
+    }
+    left = subprocess.run(
+        ["pgrep", "-f", "-a", "nodes\\.(plant|sensor|controller|injector)"],
+        capture_output=True,
+        text=True,
+    )
     summary["leftover_processes"] = [ln for ln in left.stdout.splitlines() if "pgrep" not in ln]
     (out / "session.json").write_text(json.dumps(summary, indent=1))
     return 0

@@ -26,32 +26,7 @@ from nodes.launch import socketcan_state
 pytestmark = pytest.mark.vcan
 ROOT = Path(__file__).resolve().parent.parent
 
-# 300 ticks with drops, random delays, late frames, duplicates, corruption, bursts and
-# one outage of the sensor channel.
-LOCKSTEP = """
-name = "e2e_lockstep"
-seed = 5
-duration_s = 30.0
-sample_period_s = 0.1
-controller = "paper_ts"
-mode = "lockstep"
-[road]
-class = "C"
-coupling = "continuous"
-[sensor_to_controller]
-delay_bound_s = 0.3
-delivery_probability = 0.9
-late_probability = 0.05
-duplicate_probability = 0.05
-corruption_probability = 0.03
-outages = [{ start_s = 12.0, end_s = 14.0 }]
-[controller_to_actuator]
-delay_bound_s = 0.4
-loss_model = "gilbert_elliott"
-gilbert_elliott = { p_good_to_bad = 0.05, p_bad_to_good = 0.4, loss_good = 0.02, loss_bad = 0.8 }
-late_probability = 0.03
-duplicate_probability = 0.05
-"""
+LOCKSTEP = (ROOT / "tests" / "data" / "scenarios_valid" / "e2e_lockstep.toml").read_text()
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +38,9 @@ def session() -> Path:
     if socketcan_state("vcan0") != "ok":
         if shutil.which("qemu-system-x86_64") is None:
             if os.environ.get("CI"):
-                pytest.fail("no SocketCAN and no qemu: CI must install qemu (scripts/ci_install.sh)")
+                pytest.fail(
+                    "no SocketCAN and no qemu: CI must install qemu (scripts/ci_install.sh)"
+                )
             pytest.skip("no SocketCAN here and qemu is not installed (scripts/ci_install.sh)")
         cmd = [str(ROOT / "scripts" / "vcan_vm.sh"), *cmd]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1500)
@@ -91,8 +68,10 @@ def test_bus_log_frame_counts_agree_with_fault_stats(session: Path) -> None:
     log = (session / "lockstep" / "bus.log").read_text().splitlines()
     ids = [int(ln.split()[2].split("#")[0], 16) for ln in log if ln.startswith("(")]
     inj = json.loads((session / "lockstep" / "metrics.json").read_text())["injector"]
-    for ch, names in (("sensor_to_controller", ("SENSOR_STATE_A", "SENSOR_STATE_B", "ROAD")),
-                      ("controller_to_actuator", ("ACTUATOR_CMD",))):
+    for ch, names in (
+        ("sensor_to_controller", ("SENSOR_STATE_A", "SENSOR_STATE_B", "ROAD")),
+        ("controller_to_actuator", ("ACTUATOR_CMD",)),
+    ):
         tx = sum(ids.count(codec.frame_id(f"{n}_TX")) for n in names)
         rx = sum(ids.count(codec.frame_id(f"{n}_RX")) for n in names)
         c = inj[ch]

@@ -28,8 +28,9 @@ from nodes.sensor import SensorNode
 ROOT = Path(__file__).parent.parent
 
 
-def run_virtual(scenario: Scenario, run_dir: Path, timeout: float = 120.0,
-                gateway: bool = False) -> list[can.Message]:
+def run_virtual(
+    scenario: Scenario, run_dir: Path, timeout: float = 120.0, gateway: bool = False
+) -> list[can.Message]:
     """Run the four nodes in threads; with ``gateway`` the controller sits on a second bus."""
     side_a, side_b = f"netsusp-{uuid.uuid4().hex}", f"netsusp-{uuid.uuid4().hex}"
     stop = threading.Event()
@@ -45,8 +46,9 @@ def run_virtual(scenario: Scenario, run_dir: Path, timeout: float = 120.0,
     nodes = [
         SensorNode(buses[0], scenario, stop, run_dir),
         ControllerNode(buses[1], scenario, stop, run_dir),
-        InjectorNode(buses[2], scenario, stop, run_dir,
-                     controller_bus=extra[0] if gateway else None),
+        InjectorNode(
+            buses[2], scenario, stop, run_dir, controller_bus=extra[0] if gateway else None
+        ),
         PlantNode(buses[3], scenario, stop, run_dir),
     ]
     errors: list[BaseException] = []
@@ -82,39 +84,22 @@ def offline(scenario: Scenario):
     spec = scenario.loop_spec()
     law = scenario.design(spec.system).law
     return simulate(
-        spec, law, seeds=[scenario.seed], quantise_state=state_quantiser(),
-        quantise_force=force_quantiser(), quantise_road=road_quantiser(),
+        spec,
+        law,
+        seeds=[scenario.seed],
+        quantise_state=state_quantiser(),
+        quantise_force=force_quantiser(),
+        quantise_road=road_quantiser(),
         road_information=scenario.road_information,
     )
 
 
-FAULTS = """
-name = "virtual_faults"
-seed = 11
-duration_s = 12.0
-sample_period_s = 0.1
-controller = "paper_ts"
-[road]
-class = "C"
-coupling = "continuous"
-[sensor_to_controller]
-delay_bound_s = 0.3
-delivery_probability = 0.85
-late_probability = 0.08
-duplicate_probability = 0.1
-corruption_probability = 0.05
-outages = [{ start_s = 5.0, end_s = 6.0 }]
-[controller_to_actuator]
-delay_bound_s = 0.4
-loss_model = "gilbert_elliott"
-gilbert_elliott = { p_good_to_bad = 0.1, p_bad_to_good = 0.4, loss_good = 0.02, loss_bad = 0.7 }
-late_probability = 0.05
-duplicate_probability = 0.1
-corruption_probability = 0.05
-"""
+FAULTS = (Path(__file__).parent / "data" / "scenarios_valid" / "virtual_faults.toml").read_text()
 
 
-@pytest.mark.parametrize("text_or_file", [FAULTS, "scenarios/table2_d.toml"], ids=["faults", "table2_d"])
+@pytest.mark.parametrize(
+    "text_or_file", [FAULTS, "scenarios/table2_d.toml"], ids=["faults", "table2_d"]
+)
 def test_lockstep_bus_run_equals_offline(tmp_path: Path, text_or_file: str) -> None:
     if text_or_file.endswith(".toml"):
         scenario = load_scenario(ROOT / text_or_file)
@@ -135,16 +120,19 @@ def test_lockstep_bus_run_equals_offline(tmp_path: Path, text_or_file: str) -> N
     inj = json.loads((tmp_path / "injector.json").read_text())
     codec = Codec()
     ids = [f.arbitration_id for f in frames]
-    for ch, names in (("sensor_to_controller", ("SENSOR_STATE_A", "SENSOR_STATE_B", "ROAD")),
-                      ("controller_to_actuator", ("ACTUATOR_CMD",))):
+    for ch, names in (
+        ("sensor_to_controller", ("SENSOR_STATE_A", "SENSOR_STATE_B", "ROAD")),
+        ("controller_to_actuator", ("ACTUATOR_CMD",)),
+    ):
         tx = sum(ids.count(codec.frame_id(f"{n}_TX")) for n in names)
         rx = sum(ids.count(codec.frame_id(f"{n}_RX")) for n in names)
         c = inj[ch]
         assert tx == c["seen"]
         assert rx == tx - c["dropped"] + c["duplicated"] == c["forwarded"]
         fate_unusable = c["unusable_packets"]
-        assert fate_unusable == int(np.count_nonzero(
-            ~(ref.usable_sc if ch == "sensor_to_controller" else ref.usable_ca)))
+        assert fate_unusable == int(
+            np.count_nonzero(~(ref.usable_sc if ch == "sensor_to_controller" else ref.usable_ca))
+        )
 
 
 def test_two_buses_with_the_injector_as_gateway(tmp_path: Path) -> None:

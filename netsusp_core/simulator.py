@@ -188,34 +188,50 @@ class BatchResult:
         return run_metrics(y, u, weights, self.drops)
 
 
-def road_functionals(
-    spec: LoopSpec, mat: ControllerMatrices, phases: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Road terms for every tick and seed: D_w w(k), Psi w(k) (K, 4, S) and Kw w(k) (K, S).
+class RoadSchedule:
+    """The road terms of every tick and seed, computed before the loop (:meth:`at`).
 
-    With the paper's ZOH coupling ``D_w = D F`` has rank one, so only v(k) and
-    Kw w(k) are projected and ``Psi w(k) = sum_{i=1}^{m_sc} A^{i-1} D v(k-i)`` is a short
-    filter over past road velocities (docs/derivation.md s. 9): 2 projected rows
-    instead of 9.
+    The exosystem does not depend on u, so the projections are one BLAS call
+    (:func:`~netsusp_core.road.road_projection`).  With the paper's ZOH coupling
+    ``D_w = D F`` has rank one: only v(k) and Kw w(k) are projected, and per tick
+    ``D_w w(k) = D v(k)`` and ``Psi w(k) = sum_{i=1}^{m_sc} A^{i-1} D v(k-i)`` (a short
+    filter over past road velocities; docs/derivation.md s. 9): 2 projected rows
+    instead of 9, and no (K, 4, S) arrays.
     """
-    system = spec.system
-    K, msc = spec.n_ticks, system.m_sc
-    exo = system.exo
-    if system.coupling is RoadCoupling.ZOH:
-        L = np.vstack([exo.F, mat.Kw[None, :]])
-        proj = road_projection(exo, L, phases, K + msc, start_tick=-msc)  # (K+msc, 2, S)
-        v = proj[:, 0]  # v(k - msc) .. v(K - 1)
-        D = system.plant.D[:, 0]
-        dw_w = D[None, :, None] * v[msc:, None, :]
-        psi_w = np.zeros_like(dw_w)
-        Ai = np.eye(4)
-        for i in range(1, msc + 1):
-            psi_w += (Ai @ D)[None, :, None] * v[msc - i : msc - i + K, None, :]
-            Ai = Ai @ system.A
-        return dw_w, psi_w, proj[msc:, 1]
-    L = np.vstack([mat.Dw, mat.Psi, mat.Kw[None, :]])
-    proj = road_projection(exo, L, phases, K)
-    return proj[:, 0:4], proj[:, 4:8], proj[:, 8]
+
+    def __init__(
+        self, spec: LoopSpec, mat: ControllerMatrices, phases: FloatArray | None, batch: int
+    ) -> None:
+        system = spec.system
+        K, self.msc = spec.n_ticks, system.m_sc
+        exo = system.exo
+        self.zoh = system.coupling is RoadCoupling.ZOH
+        if phases is None:  # road switched off
+            self.zoh = False
+            self.proj = np.zeros((K, 9, batch))
+            return
+        if self.zoh:
+            L = np.vstack([exo.F, mat.Kw[None, :]])
+            proj = road_projection(exo, L, phases, K + self.msc, start_tick=-self.msc)
+            self.v = np.ascontiguousarray(proj[:, 0])  # (K + m_sc, S): v(-m_sc) .. v(K-1)
+            self.kw = np.ascontiguousarray(proj[self.msc :, 1])  # (K, S)
+            self.D = system.plant.D  # (4, 1)
+            # column j multiplies v(k - m_sc + j): A^{m_sc-1-j} D
+            cols = [np.linalg.matrix_power(system.A, self.msc - 1 - j) @ self.D[:, 0]
+                    for j in range(self.msc)]
+            self.M_psi = np.array(cols).T.reshape(4, self.msc)
+        else:
+            L = np.vstack([mat.Dw, mat.Psi, mat.Kw[None, :]])
+            self.proj = road_projection(exo, L, phases, K)  # (K, 9, S)
+
+    def at(self, k: int) -> RoadTerms:
+        if self.zoh:
+            msc = self.msc
+            v_k = self.v[k + msc]
+            psi = self.M_psi @ self.v[k : k + msc] if msc else np.zeros((4, v_k.shape[0]))
+            return RoadTerms(kw_w=self.kw[k], psi_w=psi, dw_w=self.D * v_k)
+        p = self.proj[k]
+        return RoadTerms(kw_w=p[8], psi_w=p[4:8], dw_w=p[0:4])
 
 
 def simulate(
@@ -272,10 +288,7 @@ def simulate(
         )
     system = spec.system
     controller = Controller(system, law, S)
-    if road:
-        dw_w, psi_w, kw_w = road_functionals(spec, controller.mat, realisation.phases)
-    else:
-        dw_w, psi_w, kw_w = np.zeros((K, 4, S)), np.zeros((K, 4, S)), np.zeros((K, S))
+    schedule = RoadSchedule(spec, controller.mat, realisation.phases if road else None, S)
     usable_sc = np.ascontiguousarray(realisation.sensor_to_controller.usable.T)  # (K, S)
     usable_ca = np.ascontiguousarray(realisation.controller_to_actuator.usable.T)
     # Buffer 1 carries [x(k); v(k)]: the road sample shares the state's packet fate.
@@ -301,12 +314,13 @@ def simulate(
                 sent = np.vstack([sent, v[None, :]])
             buffer1.receive_many(k, sent, usable_sc[k])
             xbar, stamp = buffer1.release(k)
+            true_road = schedule.at(k)
             if observer is not None:
                 w_hat = observer.step(stamp == k - system.m_sc, xbar[4])
                 terms = controller.road_terms(w_hat)
                 xbar = xbar[:4]
             else:
-                terms = RoadTerms(kw_w=kw_w[k], psi_w=psi_w[k], dw_w=dw_w[k])
+                terms = true_road
             u = controller.step(k, xbar, stamp, terms)
             u_cmd[k] = u
             sent_u = u if quantise_force is None else quantise_force(u)
@@ -314,7 +328,7 @@ def simulate(
             ubar = buffer2.release(k)[0][0]
             u_app[k] = ubar
             ys[k] = plant.output(ubar)
-            plant.advance(ubar, dw_w[k])
+            plant.advance(ubar, true_road.dw_w)
         # NaN propagates through max and fails the comparison: counted as diverged.
         diverged = ~(np.abs(xs).max(axis=(0, 1)) <= DIVERGENCE_LIMIT)
     return BatchResult(

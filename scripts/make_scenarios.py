@@ -32,6 +32,9 @@ road_information = "paper" # paper (w regenerated from the road seed) | observer
 gd0 = {tab["gd0"]:g}
 velocity = 20.0
 length = 400.0
+# The plant node integrates the road between ticks; "zoh" holds v over a sample as the
+# paper's eq. (1) does (what `netsusp tables` uses to compare with the paper).
+coupling = "continuous"
 
 [sensor_to_controller]
 delay_bound_s = {row["m_sc_s"]}

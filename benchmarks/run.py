@@ -67,6 +67,11 @@ def bench_engine(repeats: int, n_seeds: int = 4096, n_ticks: int = 200) -> dict[
     real = draw_realisation(spec, seeds)
     steps = n_seeds * n_ticks
     t_loop = median_time(lambda: simulate(spec, law, realisation=real), repeats)
+    by_batch = {}
+    for batch in (1024, 2048):
+        sub = draw_realisation(spec, range(batch))
+        t = median_time(lambda sub=sub: simulate(spec, law, realisation=sub), repeats)
+        by_batch[f"closed loop seed-steps/s at batch {batch} (pre-drawn)"] = batch * n_ticks / t
     t_draw = median_time(lambda: draw_realisation(spec, seeds), max(1, repeats // 2))
     # Open loop, the same work three ways: our engine, scipy.signal.dlsim seed by seed.
     free = NetworkedSystem(plant, exo, 0, 0)
@@ -90,6 +95,7 @@ def bench_engine(repeats: int, n_seeds: int = 4096, n_ticks: int = 200) -> dict[
     return {
         "closed loop seed-steps/s (paper_ts, m=(3,8), drops; pre-drawn realisation)": steps
         / t_loop,
+        **by_batch,
         "closed loop seed-steps/s including drawing the realisation": steps / (t_loop + t_draw),
         "open loop seed-steps/s, netsusp engine": steps / t_open,
         "open loop seed-steps/s, scipy.signal.dlsim seed by seed": n_peer * n_ticks / t_peer,

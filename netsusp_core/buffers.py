@@ -109,12 +109,14 @@ class PlayoutBuffer:
         """Engine API: packet ``stamp`` for every loop, stored where ``arrived`` (S,) is True.
 
         ``values`` has shape ``(width, S)``.  The caller guarantees the stamp is
-        inside the window (the engine sends stamp ``k`` at tick ``k``).
+        the newest one and inside the window (the engine sends stamp ``k`` at tick
+        ``k``): the slot it reuses held stamp ``k - m - 1``, released (or given up) at
+        tick ``k - 1``, so the values are copied whole and only the stamps say which
+        loops received the packet (a plain copy is 3x cheaper than a masked one).
         """
         slot = int(stamp) % (self.delay_bound_samples + 1)
-        # np.where beats masked copyto / boolean assignment by 3x here (hot path).
-        self._values[slot] = np.where(arrived, values, self._values[slot])
-        self._stamps[slot] = np.where(arrived, int(stamp), self._stamps[slot])
+        self._values[slot] = values
+        self._stamps[slot] = np.where(arrived, int(stamp), NO_STAMP)
 
     # -- releasing -------------------------------------------------------------
     def release(self, k: int) -> tuple[FloatArray, IntArray]:

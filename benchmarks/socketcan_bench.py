@@ -92,14 +92,19 @@ def main(path: Path, repeats: int) -> int:
     )
     rate_lockstep = ticks / m["plant"]["tick_loop_wall_s"]
     rt = launch(str(ROOT / "scenarios" / "realtime_10ms.toml"), "bench-realtime", out)
-    lat = rt["plant"]["truth_to_command_latency_ms"]
+    probe = launch(str(ROOT / "benchmarks" / "data" / "realtime_latency.toml"), "bench-latency", out)
+    lat = probe["plant"]["truth_to_command_latency_ms"]
+    half = 1e3 * 0.05 / 2
     result = {
         "raw python-can round trips/s (ping-pong, 2 processes)": statistics.median(rates),
         "lockstep ticks/s (4 node processes, table2_a)": rate_lockstep,
         "ratio lockstep ticks / raw round trips": rate_lockstep / statistics.median(rates),
         "frames on the bus per lockstep tick (incl. barrier frames)": frames / ticks,
-        "realtime T=10 ms: PLANT_TRUTH -> ACTUATOR_CMD_RX latency median [ms]": lat["median"],
-        "realtime T=10 ms: latency p99 [ms]": lat["p99"],
+        "realtime T=50 ms, no injected delay: sensor-to-actuator latency beyond T/2, median [ms]":
+            lat["median"] - half,
+        "realtime T=50 ms, no injected delay: latency beyond T/2, p99 [ms]": lat["p99"] - half,
+        "realtime T=50 ms: plant deadline misses (of 200 ticks)": probe["plant"]["deadline_misses"],
+        "realtime T=10 ms: plant SYNC lateness median [ms]": rt["plant"]["timing"]["lateness_median_ms"],
         "realtime T=10 ms: plant deadline misses (of 300 ticks)": rt["plant"]["deadline_misses"],
         "realtime T=10 ms: SYNC interval std at the controller [ms]": rt.get("controller", {})
         .get("sync_intervals", {})

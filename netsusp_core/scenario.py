@@ -339,6 +339,11 @@ def scenario_from_dict(d: Mapping[str, Any], *, default_name: str = "scenario") 
         raise ScenarioError(str(exc)) from exc
     sc = _channel("sensor_to_controller", d.get("sensor_to_controller", {}), T)
     ca = _channel("controller_to_actuator", d.get("controller_to_actuator", {}), T)
+    if mode == "realtime" and ca.model.delay_bound_samples < 1:
+        raise ScenarioError(
+            "controller_to_actuator.delay_bound_s: realtime mode needs at least one sample "
+            f"(T = {T} s): a command computed after x(k) is sampled cannot act at tick k"
+        )
     extra = {k: d[k] for k in ("realtime", "nodes") if k in d}
     return Scenario(
         name=str(d.get("name", default_name)),

@@ -24,6 +24,7 @@ EXPECTED = {
     "bad_road_class.toml": "road.class",
     "negative_delay.toml": "sensor_to_controller.delay_bound_s",
     "bad_outage.toml": "outages",
+    "realtime_without_actuator_delay.toml": "realtime mode needs at least one sample",
 }
 
 

@@ -93,7 +93,7 @@ def bench_engine(repeats: int, n_seeds: int = 4096, n_ticks: int = 200) -> dict[
     ours = simulate(spec0, passive, realisation=real0).y[0]
     agree = float(np.max(np.abs(y_peer - ours)) / np.max(np.abs(ours)))
     return {
-        "closed loop seed-steps/s (paper_ts, m=(3,8), drops; pre-drawn realisation)": steps
+        f"closed loop seed-steps/s at batch {n_seeds} (paper_ts, m=(3,8), drops; pre-drawn)": steps
         / t_loop,
         **by_batch,
         "closed loop seed-steps/s including drawing the realisation": steps / (t_loop + t_draw),

@@ -165,16 +165,22 @@ def run(args: argparse.Namespace) -> int:
     run_id = args.run_id or f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir = Path(args.results) / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
+    gateway = args.gateway_channel
+    if gateway and args.interface == "socketcan" and socketcan_state(gateway) != "ok":
+        subprocess.run([str(ROOT / "scripts" / "setup_vcan.sh"), gateway], check=False)
+    where = f"{args.interface}:{args.channel}"
+    if gateway:
+        where += f" + {gateway} (injector as gateway)"
     print(
         f"netsusp: scenario {scenario.name} ({scenario.mode}, {scenario.n_ticks} ticks of "
         f"{scenario.sample_period_s} s, controller {scenario.controller}) on "
-        f"{args.interface}:{args.channel} -> {run_dir}",
+        f"{where} -> {run_dir}",
         flush=True,
     )
-    bus = can.Bus(interface=args.interface, channel=args.channel)
+    buses = [can.Bus(interface=args.interface, channel=c) for c in (args.channel, gateway) if c]
     progress = Progress(scenario.n_ticks)
     logger = can.Logger(str(run_dir / "bus.log"))
-    notifier = can.Notifier(bus, [logger, progress])
+    notifier = can.Notifier(buses, [logger, progress])
     procs: dict[str, subprocess.Popen[bytes]] = {}
     interrupted = False
 
@@ -194,12 +200,16 @@ def run(args: argparse.Namespace) -> int:
                 "--interface",
                 args.interface,
                 "--channel",
-                args.channel,
+                # Gateway layout: plant and sensor on --channel, the controller on the
+                # second bus, the injector on both.
+                gateway if (gateway and name == "controller") else args.channel,
                 "--run-dir",
                 str(run_dir),
                 "--log-level",
                 args.log_level,
             ]
+            if gateway and name == "injector":
+                cmd += ["--gateway-channel", gateway]
             err = (run_dir / f"{name}.log").open("wb")
             # Own session: a terminal Ctrl-C reaches the launcher, which stops the
             # nodes with SIGTERM in order and reaps them (no orphans).
@@ -226,7 +236,8 @@ def run(args: argparse.Namespace) -> int:
         _terminate(procs)
         notifier.stop()
         logger.stop()
-        bus.shutdown()
+        for b in buses:
+            b.shutdown()
         for s, h in old.items():
             signal.signal(s, h)
     codes = {n: p.returncode for n, p in procs.items()}
@@ -333,6 +344,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", required=True)
     ap.add_argument("--interface", default="socketcan")
     ap.add_argument("--channel", default=os.environ.get("CAN_CHANNEL", "vcan0"))
+    ap.add_argument(
+        "--gateway-channel",
+        default=None,
+        help="second bus: the controller there, the injector as a gateway (e.g. vcan1)",
+    )
     ap.add_argument("--results", default=str(ROOT / "results"))
     ap.add_argument("--run-id", default=None)
     ap.add_argument("--no-vm", action="store_true", help="never fall back to the VM")

@@ -66,6 +66,15 @@ def main(out: Path) -> int:
         summary["cantools_decode_rc"] = dec.returncode
     summary["candump"] = bool(candump)
     t0 = time.monotonic()
+    gw = subprocess.run(
+        [sys.executable, "-m", "nodes.launch", "--scenario",
+         str(ROOT / "scenarios" / "table2_d.toml"), "--gateway-channel", "vcan1",
+         "--results", str(out), "--run-id", "gateway", "--no-vm"],
+        cwd=ROOT, capture_output=True, text=True,
+    )
+    summary["gateway"] = {"rc": gw.returncode, "stdout": gw.stdout[-4000:],
+                          "stderr": gw.stderr[-4000:], "wall_s": time.monotonic() - t0}
+    t0 = time.monotonic()
     rt = subprocess.run(
         [
             sys.executable,

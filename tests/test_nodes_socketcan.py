@@ -109,3 +109,22 @@ def test_realtime_smoke_run_reports_jitter_and_misses(session: Path) -> None:
     assert np.isfinite(t["interval_std_ms"]) and "deadline_misses" in t
     assert "deadline_misses" in m["controller"]
     assert np.isfinite(m["bus"]["j"])
+
+
+def test_two_buses_with_the_injector_as_gateway(session: Path) -> None:
+    s = _summary(session)
+    assert s["gateway"]["rc"] == 0, s["gateway"]["stderr"]
+    m = json.loads((session / "gateway" / "metrics.json").read_text())
+    for key, rel in m["relative_difference"].items():
+        assert rel < 1e-9, (key, rel)
+    codec = Codec()
+    channels: dict[str, set[int]] = {}
+    for msg in can.LogReader(str(session / "gateway" / "bus.log")):
+        channels.setdefault(msg.channel, set()).add(msg.arbitration_id)
+    assert set(channels) == {"vcan0", "vcan1"}
+    # The sensor's frames reach the controller's bus only through the injector.
+    assert codec.frame_id("SENSOR_STATE_A_TX") in channels["vcan0"]
+    assert codec.frame_id("SENSOR_STATE_A_RX") in channels["vcan1"]
+    assert codec.frame_id("SENSOR_STATE_A_TX") not in channels["vcan1"]
+    assert codec.frame_id("ACTUATOR_CMD_TX") in channels["vcan1"]
+    assert codec.frame_id("ACTUATOR_CMD_RX") in channels["vcan0"]

@@ -20,6 +20,7 @@ tick k.  realtime: half a sample after SYNC(k) arrives.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from pathlib import Path
@@ -140,6 +141,9 @@ class ControllerNode:
     # buffer 1 -> law (16) -> encode --------------------------------------------
     def compute(self, k: int) -> None:
         xbar, stamp = self.buffer1.release(k)
+        if k >= self.m_sc and stamp[0] != k - self.m_sc:  # E2E NO_NEW_DATA: the sample is due
+            for name in ("SENSOR_STATE_A_RX", "SENSOR_STATE_B_RX", "ROAD_RX"):
+                self.io.codec.no_new_data(name)
         if self.observer is not None:
             w = self.observer.step(stamp == k - self.m_sc, xbar[4])
         else:
@@ -192,6 +196,10 @@ class ControllerNode:
                 "e2e_errors": io.e2e_errors,
                 "deadline_misses": io.deadline_misses,
                 "rejected": {k.value: v for k, v in io.codec.rejected.items()},
+                "e2e_counters": {
+                    n: dataclasses.asdict(io.codec.counters(n))
+                    for n in ("SENSOR_STATE_A_RX", "SENSOR_STATE_B_RX", "ROAD_RX", "SYNC")
+                },
                 "timing": self.timing.summary() if not self.lockstep else {},
                 "sync_intervals": {
                     "std_ms": float(np.std(self.timing.intervals) * 1e3)

@@ -17,6 +17,7 @@ realtime: SYNC every T seconds of wall clock; whatever has arrived is used.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import logging
 import threading
 import time
@@ -132,7 +133,10 @@ class PlantNode:
 
     def _apply(self, k: int) -> None:
         """Buffer 2 -> u_bar(k); y_c(k); x(k+1) (netsusp_core)."""
-        u_bar = self.buffer2.release(k)[0][0]
+        u_bar, stamp = self.buffer2.release(k)
+        u_bar = u_bar[0]
+        if k >= self.system.m_ca and stamp[0] != k - self.system.m_ca:
+            self.io.codec.no_new_data("ACTUATOR_CMD_RX")  # E2E NO_NEW_DATA: the command is due
         self.x[k] = self.plant.x[:, 0]
         self.v[k] = self.road.velocity()
         self.y[k] = self.plant.output(u_bar)[:, 0]
@@ -202,6 +206,7 @@ class PlantNode:
                 "timing": self.timing.summary(),
                 "deadline_misses": self.io.deadline_misses,
                 "e2e_errors": self.io.e2e_errors,
+                "e2e_counters": dataclasses.asdict(self.io.codec.counters("ACTUATOR_CMD_RX")),
                 "truth_to_command_latency_ms": {
                     "median": float(np.median(lat) * 1e3),
                     "p99": float(np.percentile(lat, 99) * 1e3),

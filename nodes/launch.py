@@ -216,8 +216,9 @@ def run(args: argparse.Namespace) -> int:
             procs[name] = subprocess.Popen(
                 cmd, cwd=ROOT, stdout=err, stderr=err, start_new_session=True
             )
-        last = 0.0
+        last, shown = 0.0, ""
         tty = sys.stdout.isatty()
+        print("netsusp: nodes starting (each loads numpy/scipy/cantools first)", flush=True)
         while any(p.poll() is None for p in procs.values()):
             if interrupted:
                 print("\nnetsusp: interrupted: stopping the nodes", flush=True)
@@ -226,9 +227,13 @@ def run(args: argparse.Namespace) -> int:
             if failed:
                 break
             now = time.monotonic()
-            if now - last > (0.5 if tty else 5.0):
-                print(("\r" if tty else "") + progress.line(), end="" if tty else "\n", flush=True)
-                last = now
+            line = progress.line()
+            # a TTY gets a live line; a log gets a line when something moved (or every 60 s)
+            if (tty and now - last > 0.5) or (
+                not tty and (line != shown and now - last > 5.0 or now - last > 60.0)
+            ):
+                print(("\r" if tty else "") + line, end="" if tty else "\n", flush=True)
+                last, shown = now, line
             time.sleep(0.05)
         if tty:
             print("\r" + progress.line(), flush=True)
@@ -258,6 +263,7 @@ def report(scenario: Scenario, run_dir: Path) -> int:
         inj["sensor_to_controller"]["unusable_packets"]
         + inj["controller_to_actuator"]["unusable_packets"]
     )
+    print("netsusp: run complete; computing the offline prediction (both road modes)", flush=True)
     pred = offline_prediction(scenario)
     other = "observer" if scenario.road_information == "paper" else "paper"
     pred_other = offline_prediction(scenario, other)
@@ -355,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    logging.getLogger("can").setLevel(logging.WARNING)  # python-can's "Created a socket"
     try:
         return run(args)
     except NetsuspError as exc:

@@ -43,7 +43,7 @@ from netsusp_core.protocol import (
     state_quantiser,
 )
 from netsusp_core.scenario import Scenario, load_scenario
-from netsusp_core.simulator import simulate
+from netsusp_core.simulator import BatchResult, simulate
 
 log = logging.getLogger("netsusp.launch")
 ROOT = Path(__file__).resolve().parent.parent
@@ -102,7 +102,10 @@ class Progress(can.Listener):
         )
 
 
-def offline_prediction(scenario: Scenario, road_information: str | None = None) -> dict[str, float]:
+def offline_prediction(
+    scenario: Scenario, road_information: str | None = None
+) -> tuple[dict[str, float], BatchResult]:
+    """netsusp_core's run of the same scenario and seed, through the DBC's quantisation."""
     spec = scenario.loop_spec()
     law = scenario.design(spec.system).law
     res = simulate(
@@ -115,7 +118,7 @@ def offline_prediction(scenario: Scenario, road_information: str | None = None) 
         road_information=road_information or scenario.road_information,
     )
     m, _ = summarise(res.metrics(scenario.weights))
-    return m.as_dict()
+    return m.as_dict(), res
 
 
 def _terminate(procs: dict[str, subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:
@@ -264,9 +267,9 @@ def report(scenario: Scenario, run_dir: Path) -> int:
         + inj["controller_to_actuator"]["unusable_packets"]
     )
     print("netsusp: run complete; computing the offline prediction (both road modes)", flush=True)
-    pred = offline_prediction(scenario)
+    pred, offline = offline_prediction(scenario)
     other = "observer" if scenario.road_information == "paper" else "paper"
-    pred_other = offline_prediction(scenario, other)
+    pred_other, _ = offline_prediction(scenario, other)
     rel = {
         k: abs(ours[k] - pred[k]) / max(abs(pred[k]), 1e-300)
         for k in ("sma", "sd", "td", "u_rms", "j")
@@ -289,7 +292,7 @@ def report(scenario: Scenario, run_dir: Path) -> int:
         if p.exists():
             metrics[name] = json.loads(p.read_text())
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=1), encoding="utf-8")
-    plot_run(run_dir, scenario)
+    plot_run(run_dir, scenario, offline)
     w = sys.stdout.write
     w(f"\n{'':16s} {'PDS':>6s} {'SMA':>10s} {'SD':>10s} {'TD':>10s} {'u':>9s} {'J':>12s}\n")
     for label, m in (("bus run", ours), ("offline", pred)):
@@ -315,7 +318,8 @@ def report(scenario: Scenario, run_dir: Path) -> int:
     return 0
 
 
-def plot_run(run_dir: Path, scenario: Scenario) -> None:
+def plot_run(run_dir: Path, scenario: Scenario, offline: BatchResult) -> None:
+    """run.png: the bus run's SMA, SD, TD and u with the offline prediction drawn over it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -323,7 +327,8 @@ def plot_run(run_dir: Path, scenario: Scenario) -> None:
 
     data = np.genfromtxt(run_dir / "timeseries.csv", delimiter=",", names=True)
     fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
-    for ax, (key, label) in zip(
+    predicted = (offline.y[0, :, 0], offline.y[0, :, 1], offline.y[0, :, 2], offline.u_applied[0])
+    for ax, (key, label), pred in zip(
         axes,
         (
             ("sma_m_s2", "SMA [m/s$^2$]"),
@@ -331,11 +336,14 @@ def plot_run(run_dir: Path, scenario: Scenario) -> None:
             ("td_m", "TD [m]"),
             ("u_applied_n", "u applied [N]"),
         ),
+        predicted,
         strict=True,
     ):
-        ax.plot(data["t_s"], data[key], lw=1.0)
+        ax.plot(data["t_s"], data[key], lw=1.6, color="C0", label="bus run")
+        ax.plot(data["t_s"], pred, lw=0.8, color="C1", ls="--", label="offline prediction")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title(
         f"bus run {scenario.name}: {scenario.mode}, controller {scenario.controller}", fontsize=9
     )

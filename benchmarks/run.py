@@ -34,7 +34,7 @@ from netsusp_core.simulator import LoopSpec, draw_realisation, simulate  # noqa:
 
 PROTOCOL_NOTE = (
     "Encode + E2E protect and decode + E2E check through cantools, per sample, per frame and "
-    "for the 17 frames of one lockstep tick, against the lockstep tick of the four nodes in "
+    "for every frame of one lockstep tick, against the lockstep tick of the four nodes in "
     "one process (the plant's own first-to-last-tick time), measured in the same run. Until "
     "0.1 a second codec was generated from the DBC to save cantools' per-frame cost; "
     "measured on this machine before it was removed (2026-12-15, old tree, 7 repeats of "

@@ -15,6 +15,7 @@ the scheduled offset on a probe with no injected delay).
 from __future__ import annotations
 
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -167,7 +168,8 @@ def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: floa
                 continue
             plant, ctrl = m["plant"]["timing"], m["controller_node"]["timing"]
             events = plant["events"] + ctrl["events"]
-            lat = m["plant"]["truth_to_command_ms"]
+            lat = {k: (math.nan if v is None else v)  # no command arrived: NaN
+                   for k, v in m["plant"]["truth_to_command_ms"].items()}
             sweep[name] = {
                 "exit": rc, "deadline miss fraction":
                     (plant["deadline_misses"] + ctrl["deadline_misses"]) / max(1, events),

@@ -7,11 +7,17 @@ SocketCAN and udp_multicast alike), so all of them are on one clock.  Release ev
 =====================  ===============================================================
 message                released at
 =====================  ===============================================================
-SYNC, PLANT_TRUTH*     the plant's tick k: ``t(SYNC(0)) + k T``
+SYNC, PLANT_TRUTH*     the plant's tick k: ``t0 + k T``, t0 = min over k of ``t(SYNC(k)) - k T``
 SENSOR_*_TX, ROAD_TX   the last PLANT_TRUTH frame of sample k on the bus
 ACTUATOR_CMD_TX        ``t(SYNC(k)) + T/2``, the controller's gate
 any *_RX               its *_TX twin: the network's hold, injected delay and jitter included
 =====================  ===============================================================
+
+The plant's schedule t0 is not on the bus; anchoring it at SYNC(0) would make every later
+frame look early when SYNC(0) itself was late (a start-up stall).  The earliest SYNC
+against the schedule is the tightest anchor no frame precedes: SYNC's minimum latency
+is 0 by construction, so its figures are lower bounds by the best case (on these buses,
+tens of microseconds).
 
 These are the latencies docs/protocol.md sets against the worst-case response times of
 the message set (:mod:`netsusp_core.protocol.timing`).
@@ -82,7 +88,8 @@ def message_latencies(frames: list[can.Message], codec: Codec,
     sync = tick_of.get("SYNC", {})
     if 0 not in sync:
         return {}
-    t0, out = sync[0], defaultdict(list)
+    t0 = min(t - k * period_s for k, t in sync.items())  # see the module docstring
+    out: dict[str, list[float]] = defaultdict(list)
     for name, stamp, t, identity in order:
         if tick_of[name].get(stamp) != t:
             continue  # a duplicate

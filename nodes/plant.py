@@ -10,6 +10,7 @@ tick k; realtime: T seconds after tick k-1, with whatever has arrived.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -73,7 +74,8 @@ class PlantNode(Node):
         self.applied = 0  # ticks applied
         self.t0: float | None = None  # when tick 0 starts [s]
         self.tick_loop_s = 0.0
-        self.latency = Latency(self.clock, 2 * system.m_ca + 2)  # PLANT_TRUTH(k) -> command k
+        # PLANT_TRUTH(k) -> command k, for answers up to 2 s (or 2 m_ca + 2 ticks) late
+        self.latency = Latency(self.clock, max(2 * system.m_ca + 2, math.ceil(2.0 / self.T)))
 
     def on_record(self, record: Record, result: DecodeResult, msg: can.Message) -> None:
         if isinstance(record, ActuatorCommand) and result.identity is Identity.RX:

@@ -1,6 +1,7 @@
 """Print the bus-load and response-time tables of docs/protocol.md (markdown).
 
     python scripts/bus_tables.py [--check]
+    python scripts/bus_tables.py --measured results/<run> LABEL T_S classic|fd
 
 (a) frames per tick on each bus and the load of each bus for tick periods 1..100 ms,
 classic CAN at 125 k .. 1 Mbit/s and CAN FD at 500 k / 2 M and 1 M / 4 Mbit/s, one bus
@@ -145,12 +146,39 @@ def rta_table(title: str, fmt: Format, period_s: float, nominal: int, data: int 
     return "\n\n".join(out)
 
 
+def measured_rows(run_dir: Path, label: str, period_s: float, fmt: Format) -> str:
+    """Rows for the doc's "Measured on the bus" table: a realtime run's per-message
+    latencies, computed from its bus.log (netsusp_nodes.buslog, the same function that
+    writes ``message_latency_ms`` into metrics.json), beside R of the same message set
+    analysed for a real bus (one bus, 500 kbit/s, 2 Mbit/s data in CAN FD, the injector
+    model)."""
+    from netsusp_core.protocol import Codec
+    from netsusp_nodes import buslog
+
+    latency = buslog.message_latencies(buslog.read(run_dir / "bus.log"),
+                                       Codec(default_dbc_path(fmt)), period_s)
+    rta = topology_response_times(period_s, 500_000, data_bitrate=2_000_000 if fmt == "fd"
+                                  else None, topology="single", node_events=False,
+                                  dbc_path=default_dbc_path(fmt))["CAN"]
+    r_of = {r.name: r for r in rta}
+    rows = []
+    for name, lat in latency.items():
+        r = r_of.get(name)
+        rows.append(f"| {label} | {name} | {_r_cell(r) if r else '-'} | "
+                    f"{lat['median_ms']:.3f} | {lat['p99_ms']:.3f} | {lat['max_ms']:.2f} |")
+    return "\n".join(rows)
+
+
 def tables() -> list[str]:
     """Every table the doc quotes, in the doc's order."""
     return [frames_table(), load_table(), *(rta_table(*case) for case in RTA_CASES)]
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--measured"]:  # --measured RUN_DIR LABEL PERIOD_S classic|fd
+        fmt: Format = "fd" if argv[4] == "fd" else "classic"
+        print(measured_rows(Path(argv[1]), argv[2], float(argv[3]), fmt))
+        return 0
     blocks = tables()
     if "--check" in argv:
         text = DOC.read_text(encoding="utf-8")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from netsusp_core.protocol import Codec
+from netsusp_core.protocol import Codec, SyncRecord
 from netsusp_nodes import buslog
 
 LOG = Path(__file__).parent / "data" / "buslog" / "realtime_two_ticks.log"
@@ -36,3 +36,18 @@ def test_each_message_is_timed_from_its_release() -> None:
 def test_without_a_first_sync_nothing_is_timed() -> None:
     frames = [f for f in buslog.read(LOG) if f.arbitration_id != 0x010]
     assert buslog.message_latencies(frames, Codec(), 0.01) == {}
+
+
+def test_a_late_first_sync_does_not_make_later_frames_early() -> None:
+    # SYNC(0) moved 5 ms late.  Anchored at SYNC(0), PLANT_TRUTH_A(0) (T0 + 0.3 ms) would be
+    # 4.7 ms early; the schedule is anchored at the earliest SYNC against it instead, here
+    # SYNC(1) at T0 + T + 0.2 ms, so t0 = T0 + 0.2 ms and PLANT_TRUTH_A is 0.1 ms late.
+    frames, codec = buslog.read(LOG), Codec()
+    for f in frames:
+        record = codec.decode(f, check=False).record
+        if isinstance(record, SyncRecord) and record.tick == 0:
+            f.timestamp += 0.005
+    lat = buslog.message_latencies(frames, codec, 0.01)
+    assert lat["SYNC"]["max_ms"] == pytest.approx(5.0 - 0.2, abs=1e-6)
+    assert lat["SYNC"]["median_ms"] == pytest.approx((5.0 - 0.2) / 2, abs=1e-6)  # and 0
+    assert lat["PLANT_TRUTH_A"]["max_ms"] == pytest.approx(0.1, abs=1e-6)

@@ -7,7 +7,8 @@ One tick ``k`` of the networked loop (docs/derivation.md s. 8)::
     controller buffer 1 (eq. (17)) releases stamp k - m_sc, or holds;
                u(k) by law (16)                             -> ACTUATOR_CMD(k)
     plant      buffer 2 (eq. (20)) releases stamp k - m_ca, or holds: u_bar(k);
-               y_c(k) = C x(k) + E u_bar(k);  x(k+1) = A x(k) + B u_bar(k) + D_w w(k)
+               the watchdog's gain g(k) (netsusp_core.failsafe; 1 without one);
+               y_c(k) = C x(k) + E g u_bar(k);  x(k+1) = A x(k) + B g u_bar(k) + D_w w(k)
 
 :class:`PlantStage` and :class:`ControllerStage` are those stages.  The offline
 engine (:func:`netsusp_core.simulator.simulate`) runs them for S seeds with the
@@ -29,9 +30,10 @@ from netsusp_core.buffers import PlayoutBuffer
 from netsusp_core.controller import Controller, ControllerMatrices, RoadTerms
 from netsusp_core.design import ControlLaw, NetworkedSystem, RoadCoupling
 from netsusp_core.errors import ParameterError
+from netsusp_core.failsafe import ActuatorMode, ActuatorWatchdog, FailSafeLimits, SensorHoldLimit
 from netsusp_core.observer import RoadObserver
 from netsusp_core.road import RoadFeed
-from netsusp_core.types import BoolArray, FloatArray
+from netsusp_core.types import BoolArray, FloatArray, IntArray
 
 __all__ = [
     "RoadInformation",
@@ -172,13 +174,16 @@ class LoopRoad:
 class PlantStep:
     """What the plant did at tick k (S loops).
 
-    ``u_applied`` (S,) u_bar(k) [N]; ``y`` (3, S) y_c(k) = [SMA m/s^2, SD m, TD m];
-    ``fresh`` (S,) True where buffer 2 released the command stamped k - m_ca.
+    ``u_applied`` (S,) g(k) u_bar(k) [N] (g = 1 without a fail-safe); ``y`` (3, S)
+    y_c(k) = [SMA m/s^2, SD m, TD m]; ``fresh`` (S,) True where buffer 2 released the
+    command stamped k - m_ca; ``mode`` (S,) the watchdog's
+    :class:`~netsusp_core.failsafe.ActuatorMode` (NORMAL without a fail-safe).
     """
 
     u_applied: FloatArray
     y: FloatArray
     fresh: BoolArray
+    mode: IntArray
 
 
 class PlantStage:
@@ -192,12 +197,18 @@ class PlantStage:
         The road of these S loops.
     x0 : (4,) or (4, S) array, optional
         Initial state x(0) (default 0, as in the paper).
+    failsafe : FailSafeLimits, optional
+        The actuator's watchdog (:mod:`netsusp_core.failsafe`); None: buffer 2 holds the
+        last command for ever, the paper's semantics.
     """
 
     def __init__(self, system: NetworkedSystem, road: LoopRoad,
-                 x0: FloatArray | None = None) -> None:
+                 x0: FloatArray | None = None, failsafe: FailSafeLimits | None = None) -> None:
         self.system, self.road = system, road
         self.buffer = PlayoutBuffer(system.m_ca, 1, road.batch)
+        self.watchdog = (None if failsafe is None
+                         else ActuatorWatchdog(failsafe, system.m_ca, road.batch))
+        self._normal = np.full(road.batch, ActuatorMode.NORMAL, dtype=np.int64)
         self.x: FloatArray = np.zeros((4, road.batch))  # x(k) [m, m, m/s, m/s]
         if x0 is not None:
             self.x[:] = np.asarray(x0, dtype=np.float64).reshape(4, -1)
@@ -213,7 +224,8 @@ class PlantStage:
         return np.vstack([self.x, self.road.velocity(k)[None, :]])
 
     def step(self, k: int) -> PlantStep:
-        """Release buffer 2 (eq. (20)), output y_c(k) and move to x(k+1) (eq. (1)).
+        """Release buffer 2 (eq. (20)), scale by the watchdog's gain, output y_c(k) and
+        move to x(k+1) (eq. (1)).
 
         Parameters
         ----------
@@ -227,18 +239,25 @@ class PlantStage:
         """
         system = self.system
         u_bar, stamp = self.buffer.release(k)
+        fresh = stamp == k - system.m_ca
         u = u_bar[0]
+        if self.watchdog is not None:
+            u = self.watchdog.step(k, fresh) * u
         y: FloatArray = system.plant.C @ self.x + system.plant.E * u
         self.x = system.A @ self.x + system.B * u + self.road.plant_terms(k)[1]
-        return PlantStep(u_applied=u, y=y, fresh=stamp == k - system.m_ca)
+        mode = self._normal if self.watchdog is None else self.watchdog.mode
+        return PlantStep(u_applied=u, y=y, fresh=fresh, mode=mode.copy())
 
 
 @dataclass(frozen=True)
 class ControllerStep:
-    """What the controller did at tick k: ``u`` (S,) u(k) [N]; ``fresh`` (S,) buffer 1 fresh."""
+    """What the controller did at tick k: ``u`` (S,) u(k) [N]; ``fresh`` (S,) buffer 1
+    fresh; ``valid`` (S,) the command is one (False: buffer 1 held beyond the sensor-hold
+    limit, the command goes out with COMMAND_VALID = 0 and the actuator ignores it)."""
 
     u: FloatArray
     fresh: BoolArray
+    valid: BoolArray
 
 
 class ControllerStage:
@@ -253,6 +272,9 @@ class ControllerStage:
         Built with ``law``; used when w(k) is known (``RoadInformation.PAPER``).
     road_information : RoadInformation, optional
         OBSERVER estimates w(k) from the road velocities in the packets instead.
+    failsafe : FailSafeLimits, optional
+        Its sensor-hold limit stops the commands while buffer 1 holds too long; None:
+        always command (the paper).
 
     Notes
     -----
@@ -261,7 +283,8 @@ class ControllerStage:
     """
 
     def __init__(self, system: NetworkedSystem, law: ControlLaw, road: LoopRoad,
-                 road_information: RoadInformation = RoadInformation.PAPER) -> None:
+                 road_information: RoadInformation = RoadInformation.PAPER,
+                 failsafe: FailSafeLimits | None = None) -> None:
         if not road.with_law:
             raise ParameterError("road: ControllerStage needs a LoopRoad built with its law")
         self.system, self.road, S = system, road, road.batch
@@ -273,6 +296,9 @@ class ControllerStage:
             if self.road_information is RoadInformation.OBSERVER
             else None
         )
+        self.hold_limit = (None if failsafe is None
+                           else SensorHoldLimit(failsafe, system.m_sc, S))
+        self._valid = np.ones(S, dtype=bool)
 
     def step(self, k: int) -> ControllerStep:
         """Release buffer 1 (eq. (17)) and compute u(k) by law (16).
@@ -294,4 +320,5 @@ class ControllerStage:
         else:
             terms = self.road.at(k)
         u = self.controller.step(k, packet[:4], stamp, terms)
-        return ControllerStep(u=u, fresh=fresh)
+        valid = self._valid if self.hold_limit is None else self.hold_limit.step(k, fresh)
+        return ControllerStep(u=u, fresh=fresh, valid=valid)

@@ -25,6 +25,7 @@ import numpy as np
 from netsusp_core.channels import ChannelModel, ChannelRealisation, sample_channels, stream_rng
 from netsusp_core.design import ControlLaw, CostWeights, NetworkedSystem
 from netsusp_core.errors import ParameterError
+from netsusp_core.failsafe import FailSafeLimits
 from netsusp_core.loop import ControllerStage, LoopRoad, PlantStage, RoadInformation, Wire
 from netsusp_core.metrics import RunMetrics, run_metrics
 from netsusp_core.road import Exosystem, draw_phases
@@ -55,12 +56,16 @@ class LoopSpec:
         Their delay bounds must equal ``system.m_sc`` and ``system.m_ca`` [samples].
     n_ticks : int
         K, the run length [samples], >= 1.
+    failsafe : FailSafeLimits, optional
+        The actuator's watchdog and the controller's sensor-hold limit
+        (:mod:`netsusp_core.failsafe`); None: the paper's buffers, holding for ever.
     """
 
     system: NetworkedSystem
     sensor_to_controller: ChannelModel
     controller_to_actuator: ChannelModel
     n_ticks: int
+    failsafe: FailSafeLimits | None = None
 
     def __post_init__(self) -> None:
         for name, channel, m in (
@@ -155,6 +160,9 @@ class BatchResult:
     fresh_sc, fresh_ca : (S, K) buffer 1 / buffer 2 released a fresh packet at tick k
     m_sc, m_ca : the buffers' delays [samples]
     diverged : (S,) the state left ``DIVERGENCE_LIMIT``
+    command_valid : (S, K) the controller's command of tick k was one (the sensor-hold
+        limit; all True without a fail-safe)
+    actuator_mode : (S, K) the watchdog's :class:`~netsusp_core.failsafe.ActuatorMode`
     """
 
     seeds: tuple[int, ...]
@@ -167,6 +175,8 @@ class BatchResult:
     m_sc: int
     m_ca: int
     diverged: BoolArray
+    command_valid: BoolArray
+    actuator_mode: IntArray
 
     @property
     def drops(self) -> IntArray:
@@ -237,20 +247,23 @@ def simulate(
     wire = wire or Wire()
     system = spec.system
     loop_road = LoopRoad(system, realisation.phases if road else None, S, law, ticks=K)
-    plant = PlantStage(system, loop_road, x0)
-    controller = ControllerStage(system, law, loop_road, RoadInformation(road_information))
+    plant = PlantStage(system, loop_road, x0, spec.failsafe)
+    controller = ControllerStage(system, law, loop_road, RoadInformation(road_information),
+                                 spec.failsafe)
     xs, ys = np.empty((K, 4, S)), np.empty((K, 3, S))
     u_cmd, u_app = np.empty((K, S)), np.empty((K, S))
     fresh_sc, fresh_ca = np.empty((K, S), dtype=bool), np.empty((K, S), dtype=bool)
+    valid, mode = np.empty((K, S), dtype=bool), np.empty((K, S), dtype=np.int64)
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(K):
             xs[k] = plant.x
             controller.buffer.receive_many(k, wire.carry_sample(plant.sample(k)), usable_sc[k])
             c = controller.step(k)
-            plant.buffer.receive_many(k, wire.carry_force(c.u)[None, :], usable_ca[k])
+            # a command that is not one (COMMAND_VALID = 0) is never stored
+            plant.buffer.receive_many(k, wire.carry_force(c.u)[None, :], usable_ca[k] & c.valid)
             p = plant.step(k)
             u_cmd[k], u_app[k], ys[k] = c.u, p.u_applied, p.y
-            fresh_sc[k], fresh_ca[k] = c.fresh, p.fresh
+            fresh_sc[k], fresh_ca[k], valid[k], mode[k] = c.fresh, p.fresh, c.valid, p.mode
         # NaN propagates through max and fails the comparison: counted as diverged.
         diverged = ~(np.abs(xs).max(axis=(0, 1)) <= DIVERGENCE_LIMIT)
     return BatchResult(
@@ -264,4 +277,6 @@ def simulate(
         m_sc=system.m_sc,
         m_ca=system.m_ca,
         diverged=diverged,
+        command_valid=valid.T,
+        actuator_mode=mode.T,
     )

@@ -84,6 +84,8 @@ class NodeReport:
     e2e: dict[str, dict[str, int]]
     timing: TimingSummary
     bus_errors: int
+    #: The run was stopped (signal, a lost peer) before the node finished: a partial report.
+    interrupted: bool = False
 
     def to_json(self) -> dict[str, Any]:
         """The report as JSON data, with ``schema`` and ``kind`` (the report class)."""
@@ -143,6 +145,8 @@ class Node:
         self.bus_errors = 0
         self._last_status = -float("inf")
         self._stop = False
+        #: Set when the run ends before the node finished (its report says so).
+        self.interrupted = False
         #: NODE_STATUS_PLANT said tick N: the run is over (for the nodes that listen to it).
         self.plant_finished = False
         status = self.codec.spec.message(f"NODE_STATUS_{self.node_id.name}")
@@ -317,4 +321,5 @@ class Node:
         return {"node": self.node_id.name.lower(), "ticks": self.tick,
                 "rejected": rejected,
                 "e2e": {n: c.snapshot() for n, c in self.codec.checker.all_counters().items()},
-                "timing": self.clock.summary(), "bus_errors": self.bus_errors}
+                "timing": self.clock.summary(), "bus_errors": self.bus_errors,
+                "interrupted": self.interrupted}

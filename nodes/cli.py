@@ -147,6 +147,18 @@ def _interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _write_report(node: Node, run_dir: str | None, scenario_period_s: float) -> None:
+    """The node's report (and the plant's time series) into ``run_dir``, if given."""
+    if not run_dir:
+        return
+    name = node.node_id.name.lower()
+    write_json(Path(run_dir) / f"{name}.json", node.report().to_json())
+    if columns := node.outputs():
+        t = next(iter(columns.values()))
+        ticks = np.arange(len(t), dtype=np.float64)
+        write_timeseries(Path(run_dir) / "timeseries.csv", scenario_period_s * ticks, columns)
+
+
 def _run(node: Node, profile: str | None) -> NodeReport:
     if not profile:
         return node.run()
@@ -157,6 +169,18 @@ def _run(node: Node, profile: str | None) -> NodeReport:
             return node.run()
         finally:
             prof.dump_stats(profile)
+
+
+def _partial(node: Node | None, run_dir: str | None, period_s: float, status: int) -> int:
+    """Write what the node did so far, marked ``interrupted``; ``status`` to exit with."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut it short
+    if node is not None:
+        node.interrupted = True
+        try:
+            _write_report(node, run_dir, period_s)
+        except (OSError, NetsuspError, ValueError) as exc:
+            log.error("could not write the partial report: %s", exc)
+    return status
 
 
 def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -> int:
@@ -178,6 +202,9 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
         log.error("%s", exc)
         return 2
     signal.signal(signal.SIGTERM, _interrupt)
+    from .supervise import die_with_parent
+
+    die_with_parent()  # SIGTERM when the launcher dies, even by SIGKILL
     buses: list[can.BusABC] = []
     node = None
     try:
@@ -192,22 +219,15 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
         if scenario.mode is Mode.REALTIME:
             log.info("realtime: %s", ", ".join(tune_for_realtime()) or "default scheduling")
         node = cls(buses[0], scenario, clock_for(scenario), buses[1:])
-        report = _run(node, args.profile)
-        if args.run_dir:
-            run_dir = Path(args.run_dir)
-            write_json(run_dir / f"{name}.json", report.to_json())
-            if columns := node.outputs():
-                t = next(iter(columns.values()))
-                ticks = np.arange(len(t), dtype=np.float64)
-                write_timeseries(run_dir / "timeseries.csv", scenario.sample_period_s * ticks,
-                                 columns)
+        _run(node, args.profile)
+        _write_report(node, args.run_dir, scenario.sample_period_s)
         return 0
     except KeyboardInterrupt:
-        log.info("interrupted")
-        return 130
+        log.info("interrupted at tick %d: writing a partial report", node.tick if node else 0)
+        return _partial(node, args.run_dir, scenario.sample_period_s, 130)
     except NetsuspError as exc:
         log.error("%s", exc)
-        return 1
+        return _partial(node, args.run_dir, scenario.sample_period_s, 1)
     finally:
         if node is not None:
             node.close()

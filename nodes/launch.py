@@ -6,12 +6,16 @@ in a private network namespace), records every frame to ``results/<run-id>/bus.l
 (candump -L format), shows progress with an ETA, stops every node cleanly at the end
 or on Ctrl-C, and prints the run beside the offline prediction.  In the VM and the
 namespace only the nodes run; the prediction, the plots and the verdict are computed
-here, on the host.  Exit status: 0 done, 1 a node failed, 2 bad input, 3 no usable
-bus, 4 a realtime run that did not keep time (the scenario's ``[realtime]`` limits),
-130 interrupted.
+here, on the host.  Exit status: 0 done, 1 a node failed (exited with an error), 2 bad
+input, 3 no usable bus, 4 a realtime run that did not keep time (the scenario's
+``[realtime]`` limits), 5 a node was lost (died of a signal, or alive and silent for
+:data:`~netsusp_nodes.supervise.HEARTBEAT_TIMEOUT_S`), 130 interrupted (SIGINT or
+SIGTERM).  Whenever the plant got to write its report -- on every one of these but 2
+and 3 -- the run's partial results are written too, ``metrics.json`` marked
+``"interrupted": true`` with the ticks done.
 
     netsusp-run --scenario scenarios/table2_a.toml [--transport socketcan|vm|udp]
-                [-i socketcan -c vcan0] [--gateway-channel vcan1]
+                [-i socketcan -c vcan0] [--gateway-channel vcan1] [--restart]
 """
 
 from __future__ import annotations
@@ -35,17 +39,25 @@ import can.cli
 from netsusp_core.cli import OneLineParser
 from netsusp_core.errors import BusError, NetsuspError
 from netsusp_core.files import write_json
-from netsusp_core.scenario import FrameFormat, Scenario, load_scenario
+from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
 
 from . import netns, supervise
 from .cli import add_node_arguments, bus_argv, bus_config, require_channel
 from .transport import Tier, choose, udp_buses, viewer_hint, wrapped_command
 
-__all__ = ["build_parser", "main", "run", "EXIT_LATE"]
+__all__ = ["build_parser", "main", "run", "EXIT_LATE", "EXIT_LOST"]
 
 log = logging.getLogger("netsusp.launch")
 #: Exit status of a realtime run that did not keep time.
 EXIT_LATE = 4
+#: Exit status of a run that lost a node (died of a signal, or hung).
+EXIT_LOST = 5
+#: Exit status by how the nodes' run ended.
+EXIT_OF = {"done": 0, "failed": 1, "lost": EXIT_LOST, "interrupted": 130}
+#: A file in the run folder that stops the run (the host's way into the VM).
+STOP_FILE = "stop"
+#: Restarts of one node a run allows (realtime, --restart).
+MAX_RESTARTS = 3
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "in a private network namespace); default: the first that works here")
     ap.add_argument("--results", default="results", help="parent folder of the run folder")
     ap.add_argument("--run-id", help="name of the run folder (default <scenario>-<time>)")
+    ap.add_argument("--restart", action="store_true", help="realtime: restart a sensor or "
+                    "controller that dies or hangs (at most 3 times each); it rejoins while "
+                    "the actuator is fail-safe")
     ap.add_argument("--nodes-only", action="store_true", help=argparse.SUPPRESS)
     return ap
 
@@ -134,18 +149,46 @@ def _inner_argv(args: argparse.Namespace, tier: Tier, run_dir: Path) -> list[str
                              "gateway")
     elif _gateway(args):
         argv += ["--gateway-channel", "udp1"]  # the udp tier's second group
+    if args.restart:
+        argv.append("--restart")
     return argv
 
 
-def _wrapped(tier: Tier, argv: list[str], phases: supervise.PhaseTimes) -> tuple[int, float]:
-    """Run the nodes-only launcher inside the VM or the namespace: (status, start epoch)."""
+def _wrapped(tier: Tier, argv: list[str], phases: supervise.PhaseTimes,
+             run_dir: Path) -> tuple[int, float]:
+    """Run the nodes-only launcher inside the VM or the namespace: (status, start epoch).
+
+    It runs in a session of its own, dies with this process, and is stopped cleanly on
+    SIGINT/SIGTERM: a SIGTERM into the namespace, the stop file into the VM (a signal
+    cannot cross into it), then SIGKILL if it has not ended after a grace.
+    """
     started = time.time()
     if tier is Tier.VM:
         print(f"netsusp: booting the VM{phases.about('vm:boot_s')}", flush=True)
+    me = os.getpid()
+    env = {**os.environ, supervise.PARENT_ENV: str(me)}
+    proc = subprocess.Popen(wrapped_command(tier, argv), start_new_session=True, env=env,
+                            preexec_fn=lambda: supervise.die_with_parent(parent=me))
+    asked: dict[str, float] = {}
+
+    def stop(signum: int, _frame: object) -> None:
+        asked.setdefault("at", time.monotonic())
+        if tier is Tier.VM:
+            (run_dir / STOP_FILE).touch()
+        else:
+            proc.send_signal(signal.SIGTERM)
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    grace_s = 60.0 if tier is Tier.VM else 10.0  # the VM's nodes write their reports slowly
     try:
-        return subprocess.call(wrapped_command(tier, argv)), started
-    except KeyboardInterrupt:
-        return 130, started
+        while (rc := proc.poll()) is None:
+            if "at" in asked and time.monotonic() - asked["at"] > grace_s:
+                proc.kill()
+            time.sleep(0.05)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    return (130 if asked and rc != 0 else rc), started
 
 
 def run(args: argparse.Namespace) -> int:
@@ -157,28 +200,38 @@ def run(args: argparse.Namespace) -> int:
     run_dir = _run_dir(args, scenario)
     tier, why = choose(args.transport, bus_config(args))
     phases = supervise.PhaseTimes()
+    if args.restart and scenario.mode is not Mode.REALTIME:
+        raise NetsuspError("--restart: only a realtime run can take a node back (lockstep "
+                           "ends cleanly with partial results instead)")
     if not _inside(tier):
         assert tier is not None
         print(f"netsusp: {why}", flush=True)
         run_dir.mkdir(parents=True, exist_ok=True)
-        rc, inner_started = _wrapped(tier, _inner_argv(args, tier, run_dir), phases)
-        if rc != 0:
+        (run_dir / STOP_FILE).unlink(missing_ok=True)
+        rc, inner_started = _wrapped(tier, _inner_argv(args, tier, run_dir), phases, run_dir)
+        if rc not in EXIT_OF.values():
             return rc
-        return _finish(scenario, run_dir, str(tier), started, phases, inner_started)
+        if rc != 0 and not (run_dir / "plant.json").exists():
+            return _failed(run_dir, rc)
+        return _finish(scenario, run_dir, str(tier), started, phases, inner_started, rc)
     configs = _configs(args, tier, scenario)
     run_dir.mkdir(parents=True, exist_ok=True)
     key = "vm" if os.environ.get("NETSUSP_IN_VM") else str(tier or "given")
     outcome = _run_nodes(args, scenario, run_dir, configs, key, phases)
-    if outcome != "done":
-        return _failed(run_dir, outcome)
+    rc = EXIT_OF[outcome.kind]
+    if outcome.kind == "interrupted":  # watch() has said what was lost or failed
+        print(f"netsusp: {outcome.why}", file=sys.stderr, flush=True)
     if args.nodes_only:
-        return 0
-    return _finish(scenario, run_dir, key, started, phases)
+        return rc
+    if rc != 0 and not (run_dir / "plant.json").exists():
+        return _failed(run_dir, rc)
+    return _finish(scenario, run_dir, key, started, phases, status=rc)
 
 
 def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
-               configs: list[dict[str, Any]], key: str, phases: supervise.PhaseTimes) -> str:
-    """Start, record and watch the four nodes; 'done', 'failed' or 'interrupted'."""
+               configs: list[dict[str, Any]], key: str,
+               phases: supervise.PhaseTimes) -> supervise.Outcome:
+    """Start, record and watch the four nodes (restarting a lost one if asked)."""
     main = configs[0]
     print(f"netsusp: scenario {scenario.name} ({scenario.mode}, {scenario.n_ticks} ticks of "
           f"{scenario.sample_period_s} s, controller {scenario.controller}, "
@@ -194,7 +247,17 @@ def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
     stop = {"flag": False}
     old = {s: signal.signal(s, lambda *_: stop.update(flag=True))
            for s in (signal.SIGINT, signal.SIGTERM)}
-    procs = {}
+    stop_file = run_dir / STOP_FILE
+    checked = [0.0]
+
+    def interrupted() -> bool:  # a signal, or (inside the VM) the host's stop file
+        if not stop["flag"] and time.monotonic() - checked[0] > 0.2:
+            checked[0] = time.monotonic()
+            stop["flag"] = stop_file.exists()
+        return stop["flag"]
+
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    restarts: list[dict[str, Any]] = []
     started = time.time()
     try:
         for config in configs:
@@ -207,9 +270,24 @@ def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
                   for i, c in enumerate(configs)]
         recorder = supervise.Recorder(list(zip(buses, labels, strict=True)), [logger, progress])
         recorder.start()
-        procs = supervise.start_nodes(
-            _node_commands(args, configs, Path(args.scenario).resolve(), run_dir), run_dir)
-        outcome = supervise.watch(procs, progress, lambda: stop["flag"])
+        commands = _node_commands(args, configs, Path(args.scenario).resolve(), run_dir)
+        procs = supervise.start_nodes(commands, run_dir)
+
+        def restart(lost: supervise.Outcome) -> subprocess.Popen[bytes] | None:
+            name = lost.node
+            if (not args.restart or name not in ("sensor", "controller")
+                    or sum(r["node"] == name for r in restarts) >= MAX_RESTARTS):
+                return None
+            old_proc = procs[name]
+            if old_proc.poll() is None:
+                old_proc.kill()  # hung: it must not come back to life beside its successor
+                old_proc.wait()
+            restarts.append({"node": name, "why": lost.why, "plant_tick": progress.tick,
+                             "at": time.time()})
+            print(f"netsusp: restarting {name} (restart {len(restarts)})", flush=True)
+            return supervise.start_nodes({name: commands[name]}, run_dir)[name]
+
+        outcome = supervise.watch(procs, progress, interrupted, restart=restart)
     finally:
         supervise.terminate(procs)
         try:
@@ -223,26 +301,30 @@ def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
                 signal.signal(s, h)
     write_json(run_dir / "launch.json", {
         "tier": key, "started_at": started, "first_tick_at": progress.first_tick_epoch,
-        "finished_at": time.time(), "outcome": outcome})
-    if outcome == "done" and progress.first_tick_at is not None:
+        "finished_at": time.time(), "outcome": outcome.kind, "why": outcome.why,
+        "restarts": restarts})
+    if outcome.kind == "done" and progress.first_tick_at is not None:
         phases.save(**{f"{key}__first_tick_s": progress.first_tick_at - progress.started})
     return outcome
 
 
-def _failed(run_dir: Path, outcome: str) -> int:
+def _failed(run_dir: Path, status: int) -> int:
     for name in supervise.NODES:
         path = run_dir / f"{name}.log"
         tail = path.read_text(errors="replace").strip() if path.exists() else ""
         if tail and any(w in tail for w in ("ERROR", "Traceback")):
             print(f"netsusp: node {name}: " + " | ".join(tail.splitlines()[-3:]),
                   file=sys.stderr)
-    print(f"netsusp: run {outcome}; partial output in {run_dir}", file=sys.stderr)
-    return 130 if outcome == "interrupted" else 1
+    print(f"netsusp: the run ended without the plant's report (exit {status}); what there "
+          f"is: {run_dir}", file=sys.stderr)
+    return status
 
 
 def _finish(scenario: Scenario, run_dir: Path, key: str, started: float,
-            phases: supervise.PhaseTimes, launched: float | None = None) -> int:
-    """On the host: the offline prediction, the report, the plots, the verdict."""
+            phases: supervise.PhaseTimes, launched: float | None = None,
+            status: int = 0) -> int:
+    """On the host: the offline prediction, the report, the plots, the verdict.  A run
+    that ended early (``status`` != 0) is reported over the ticks it did, marked."""
     from . import report  # matplotlib and the simulator: only where the report is made
 
     t0 = time.monotonic()
@@ -256,6 +338,10 @@ def _finish(scenario: Scenario, run_dir: Path, key: str, started: float,
         return 1
     finish_s = time.monotonic() - t0
     sys.stdout.write(report.table(result))
+    if result.interrupted:
+        print(f"netsusp: partial run: {result.ticks_done} of {scenario.n_ticks} ticks "
+              f"(metrics.json says \"interrupted\": true); exit {status or 1}")
+        return status or 1
     timing = _timing(run_dir, started, finish_s, launched)
     if timing:
         print("timing: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in

@@ -10,7 +10,9 @@ scenario's ``[realtime]`` limits.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -91,37 +93,48 @@ class RunResult:
     offline: RunMetrics
     relative_difference: dict[str, float]
     plant: PlantReport
-    controller_node: ControllerReport
-    sensor: SensorReport
-    injector: InjectorReport
+    #: None: the node was lost and wrote no report (the run is then partial).
+    controller_node: ControllerReport | None
+    sensor: SensorReport | None
+    injector: InjectorReport | None
     #: Frames per tick on each bus, every frame counted (from bus.log).
     frames_per_tick: dict[str, float]
     #: Realtime: per message the time from its release to the bus [ms] (buslog).
     message_latency_ms: dict[str, dict[str, float]]
     verdict: Verdict | None
+    #: The run ended early (a signal, a lost node): every figure covers ``ticks_done``.
+    interrupted: bool = False
+    ticks_done: int = 0
+    #: Nodes the launcher restarted (realtime --restart): node, why, plant tick, epoch.
+    restarts: tuple[dict[str, Any], ...] = ()
 
     @property
     def max_relative_difference(self) -> float:
-        return max(self.relative_difference.values())
+        finite = [v for v in self.relative_difference.values() if not math.isnan(v)]
+        return max(finite, default=math.nan)  # a lost node: its figures are unknown
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
         for name in ("plant", "controller_node", "sensor", "injector"):
-            out[name] = getattr(self, name).to_json()
+            node = getattr(self, name)
+            out[name] = None if node is None else node.to_json()
         if self.verdict is not None:
             out["verdict"] = {"kept_time": self.verdict.kept_time,
                               "checks": [{**asdict(c), "ok": c.ok} for c in self.verdict.checks]}
         return {"schema": SCHEMA_VERSION, **out}
 
 
-def _read(run_dir: Path, name: str, cls: Any) -> Any:
-    return cls.from_json(json.loads((run_dir / f"{name}.json").read_text(encoding="utf-8")))
+def _read(run_dir: Path, name: str, cls: Any, *, required: bool = True) -> Any:
+    path = run_dir / f"{name}.json"
+    if not required and not path.exists():
+        return None  # a lost node: the run is reported without it
+    return cls.from_json(json.loads(path.read_text(encoding="utf-8")))
 
 
-def verdict(scenario: Scenario, plant: NodeReport, controller: NodeReport,
+def verdict(scenario: Scenario, plant: NodeReport, controller: NodeReport | None,
             deviation: float) -> Verdict:
     """The realtime verdict from the plant's and the controller's timing and J's deviation."""
-    gates = [r.timing for r in (plant, controller)]
+    gates = [r.timing for r in (plant, controller) if r is not None]
     events = sum(t.events for t in gates)
     misses = sum(t.deadline_misses for t in gates)
     limits = scenario.realtime
@@ -137,11 +150,21 @@ def verdict(scenario: Scenario, plant: NodeReport, controller: NodeReport,
 def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
     """Read the nodes' reports and bus.log from ``run_dir``; compute the offline prediction."""
     plant: PlantReport = _read(run_dir, "plant", PlantReport)
-    controller: ControllerReport = _read(run_dir, "controller", ControllerReport)
-    bus = RunMetrics(**{**asdict(plant.metrics),
-                        "pds": float(controller.buffer1.holds + plant.buffer2.holds)})
+    controller: ControllerReport | None = _read(run_dir, "controller", ControllerReport,
+                                                required=False)
+    holds1 = math.nan if controller is None else controller.buffer1.holds
+    bus = RunMetrics(**{**asdict(plant.metrics), "pds": float(holds1 + plant.buffer2.holds)})
     prediction = offline_prediction(scenario)
+    done = plant.ticks
+    interrupted = done < scenario.n_ticks or controller is None or any(
+        r.interrupted for r in (plant, controller) if r is not None)
+    if interrupted:  # compare over the ticks the plant did
+        prediction = _first_ticks(prediction, done)
     offline = prediction.metrics(scenario.weights)[0]
+    try:
+        launch = json.loads((run_dir / "launch.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        launch = {}
     rel = {k: abs(getattr(bus, k) - getattr(offline, k)) / max(abs(getattr(offline, k)), 1e-300)
            for k in FIGURES}
     frames = buslog.read(run_dir / "bus.log")
@@ -151,10 +174,21 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
     result = RunResult(
         scenario.name, scenario.mode, scenario.controller, scenario.road_information,
         scenario.seed, bus, offline, rel, plant, controller,
-        _read(run_dir, "sensor", SensorReport), _read(run_dir, "injector", InjectorReport),
+        _read(run_dir, "sensor", SensorReport, required=False),
+        _read(run_dir, "injector", InjectorReport, required=False),
         buslog.frames_per_tick(frames, plant.ticks), latency,
-        verdict(scenario, plant, controller, rel["j"]) if realtime else None)
+        verdict(scenario, plant, controller, rel["j"]) if realtime else None,
+        interrupted, done, tuple(launch.get("restarts", ())))
     return result, prediction
+
+
+def _first_ticks(prediction: BatchResult, n: int) -> BatchResult:
+    """The prediction over its first ``n`` ticks (a partial run's comparison)."""
+    cut = {f.name: getattr(prediction, f.name)[:, :n]
+           for f in dataclasses.fields(prediction)
+           if f.name in ("x", "y", "u_command", "u_applied", "fresh_sc", "fresh_ca",
+                         "command_valid", "actuator_mode")}
+    return dataclasses.replace(prediction, **cut)
 
 
 def write(run_dir: Path, result: RunResult, prediction: BatchResult) -> None:
@@ -175,20 +209,22 @@ def write(run_dir: Path, result: RunResult, prediction: BatchResult) -> None:
 
 
 def _write_timing(run_dir: Path, result: RunResult) -> None:
-    hists = {"plant tick lateness (after t0 + kT)": result.plant.timing.lateness_histogram,
-             "controller lateness (after SYNC(k) + T/2)":
-                 result.controller_node.timing.lateness_histogram,
-             "injector release lateness (after its scheduled hold)":
-                 result.injector.timing.lateness_histogram,
-             "sensor->actuator latency (PLANT_TRUTH(k) sent -> ACTUATOR_CMD_RX(k) in)":
-                 result.plant.truth_to_command_histogram}
+    hists = {"plant tick lateness (after t0 + kT)": result.plant.timing.lateness_histogram}
+    if result.controller_node is not None:
+        hists["controller lateness (after SYNC(k) + T/2)"] = (
+            result.controller_node.timing.lateness_histogram)
+    if result.injector is not None:
+        hists["injector release lateness (after its scheduled hold)"] = (
+            result.injector.timing.lateness_histogram)
+    hists["sensor->actuator latency (PLANT_TRUTH(k) sent -> ACTUATOR_CMD_RX(k) in)"] = (
+        result.plant.truth_to_command_histogram)
     deadline = result.verdict.checks[1].limit if result.verdict else None
     write_json(run_dir / "timing.json", {
         "schema": SCHEMA_VERSION, "unit": "ms",
         "histograms": {k: asdict(h) for k, h in hists.items()},
         "summaries": {n: asdict(r.timing) | {"lateness_histogram": None} for n, r in (
             ("plant", result.plant), ("controller", result.controller_node),
-            ("injector", result.injector), ("sensor", result.sensor))},
+            ("injector", result.injector), ("sensor", result.sensor)) if r is not None},
         "truth_to_command_ms": result.plant.truth_to_command_ms,
         "message_latency_ms": result.message_latency_ms})
     plot_histograms(run_dir / "timing.png",
@@ -207,13 +243,15 @@ def table(result: RunResult) -> str:
                  " the receiving nodes' buffers)")
     lines.append("frames per tick: " + ", ".join(f"{ch} {n:.2f}" for ch, n in
                                                  result.frames_per_tick.items()))
-    cpu = [(n, r.timing.cpu_per_tick_median_us) for n, r in (
+    cpu = [(n, None if r is None else r.timing.cpu_per_tick_median_us) for n, r in (
         ("plant", result.plant), ("sensor", result.sensor),
         ("controller", result.controller_node), ("injector", result.injector))]
     lines.append("CPU per tick (median): " + ", ".join(
         f"{n} {v:.0f} us" if v is not None and np.isfinite(v) else f"{n} -" for n, v in cpu))
     if result.mode is Mode.REALTIME:
         t, lat = result.plant.timing, result.plant.truth_to_command_ms
+        c = result.controller_node
+        ctrl = "-" if c is None else f"{c.timing.deadline_misses}/{c.timing.events}"
         if lat.get("count"):
             latency = f"median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
         else:
@@ -221,7 +259,6 @@ def table(result: RunResult) -> str:
         lines.append(
             f"realtime: plant tick lateness median {t.lateness_median_ms:.2f} ms, p99 "
             f"{t.lateness_p99_ms:.2f} ms, max {t.lateness_max_ms:.1f} ms; deadline misses plant "
-            f"{t.deadline_misses}/{t.events}, controller "
-            f"{result.controller_node.timing.deadline_misses}/"
-            f"{result.controller_node.timing.events}; truth->command latency {latency}")
+            f"{t.deadline_misses}/{t.events}, controller {ctrl}; truth->command latency "
+            f"{latency}")
     return "\n".join(lines) + "\n"

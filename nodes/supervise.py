@@ -3,14 +3,21 @@
 The launcher (:mod:`netsusp_nodes.launch`) calls these in order: :func:`socketcan_state` /
 :func:`prepare_socketcan` (create vcan interfaces, or say that the kernel has none),
 :func:`start_nodes`, :func:`watch` (progress lines until every node exits, one fails,
-or the user interrupts) and :func:`terminate` (SIGTERM, then SIGKILL after a grace).
+dies or falls silent, or the user interrupts) and :func:`terminate` (SIGTERM, then
+SIGKILL after a grace).  Every process the launcher starts dies with it
+(:func:`die_with_parent`, the kernel's parent-death signal), even when the launcher
+is killed with SIGKILL.
 """
 
 from __future__ import annotations
 
+import ctypes
+import dataclasses
 import errno
 import json
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -24,16 +31,50 @@ import can
 
 from netsusp_core.errors import BusError
 from netsusp_core.metrics import RunningRms
-from netsusp_core.protocol import Codec, FaultStats, NodeId, NodeStatus, PlantTruth, SamplePart
+from netsusp_core.protocol import (
+    Codec,
+    FaultStats,
+    NodeId,
+    NodeState,
+    NodeStatus,
+    PlantTruth,
+    SamplePart,
+)
 from netsusp_core.scenario import Scenario
 
-__all__ = ["ROOT", "NODES", "socketcan_state", "prepare_socketcan", "PhaseTimes", "Progress",
-           "Recorder", "start_nodes", "watch", "terminate"]
+__all__ = ["ROOT", "NODES", "HEARTBEAT_TIMEOUT_S", "PARENT_ENV", "die_with_parent",
+           "socketcan_state", "prepare_socketcan", "PhaseTimes", "Progress", "Recorder",
+           "Outcome", "start_nodes", "watch", "terminate"]
 
 #: The source tree (scripts/ lives here; absent in an installed wheel).
 ROOT = Path(__file__).resolve().parent.parent
 #: Start order: the plant, the time master, last.
 NODES = ("sensor", "controller", "injector", "plant")
+#: A running node whose NODE_STATUS heartbeat (every 100 ms, the DBC's cycle time) has
+#: not been seen for this long is hung [s].
+HEARTBEAT_TIMEOUT_S = 1.0
+#: A node not heard this long after the first node's heartbeat never started [s]
+#: (the plant waits as long for its peers: netsusp_nodes.base.BARRIER_TIMEOUT_S).
+STARTUP_GRACE_S = 30.0
+#: The environment variable that gives a child process its parent's pid.
+PARENT_ENV = "NETSUSP_PARENT_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(sig: int = signal.SIGTERM, parent: int | None = None) -> None:
+    """Ask the kernel for ``sig`` when the parent process dies (Linux's
+    ``PR_SET_PDEATHSIG``); signal ourselves at once if the parent (``parent``, else
+    ``$NETSUSP_PARENT_PID``) is already gone.  A no-op without either (a node started by
+    hand) or off Linux.  Also a ``preexec_fn`` (between fork and exec: one syscall)."""
+    expected = parent if parent is not None else os.environ.get(PARENT_ENV)
+    if not expected or not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    except (OSError, AttributeError):  # no prctl: the launcher's terminate() still works
+        return
+    if os.getppid() != int(expected):  # the parent died before prctl: the signal is lost
+        os.kill(os.getpid(), sig)
 
 
 def socketcan_state(channel: str) -> str:
@@ -126,8 +167,11 @@ class Progress(can.Listener):
         self.rms = RunningRms("sd", "td")
         self.truth = self.codec.messages(PlantTruth)[0]  # the frame with x1 (SD), x2 (TD)
         self._truth_id = self.codec.frame_id(self.truth)
-        self._ids = {self.codec.frame_id(n) for n in ("NODE_STATUS_PLANT", "FAULT_STATS")}
-        self._ids.add(self._truth_id)
+        self._status = {self.codec.frame_id(f"NODE_STATUS_{n.name}"): n for n in NodeId}
+        self._ids = {self.codec.frame_id("FAULT_STATS"), self._truth_id, *self._status}
+        #: Per node: (monotonic time [s], tick, state) of its last NODE_STATUS.
+        self.heartbeat: dict[NodeId, tuple[float, int, NodeState]] = {}
+        self.first_heartbeat: float | None = None  # monotonic [s]
         self.started = time.monotonic()
         self.first_tick_at: float | None = None  # monotonic [s]
         self.first_tick_epoch: float | None = None  # time.time() [s]
@@ -139,12 +183,33 @@ class Progress(can.Listener):
         if self.first_tick_at is None and msg.arbitration_id == self._truth_id:  # tick 0
             self.first_tick_at, self.first_tick_epoch = time.monotonic(), time.time()
         rec = self.codec.decode(msg, check=False, reference_tick=self.tick).record
-        if isinstance(rec, NodeStatus) and rec.node is NodeId.PLANT:
-            self.tick = max(self.tick, rec.tick)
+        if isinstance(rec, NodeStatus) and self._status.get(msg.arbitration_id) is rec.node:
+            self.heartbeat[rec.node] = (time.monotonic(), rec.tick, rec.state)
+            if self.first_heartbeat is None:
+                self.first_heartbeat = time.monotonic()
+            if rec.node is NodeId.PLANT:
+                self.tick = max(self.tick, rec.tick)
         elif isinstance(rec, FaultStats):
             self.faults[int(rec.channel)] = rec
         elif isinstance(rec, SamplePart):
             self.rms.add(sd=rec.values[0], td=rec.values[1])
+
+    def last_tick(self, node: str) -> int | None:
+        """The tick ``node`` (``"plant"`` ...) last said it was at, None if never heard."""
+        beat = self.heartbeat.get(NodeId[node.upper()])
+        return None if beat is None else beat[1]
+
+    def silent_for(self, node: str, now: float | None = None) -> float:
+        """Seconds since ``node``'s last heartbeat; before its first, the time since the
+        first heartbeat of any node less :data:`STARTUP_GRACE_S` (peers start at their
+        own pace: imports, the design), 0 while nobody has been heard."""
+        now = time.monotonic() if now is None else now
+        beat = self.heartbeat.get(NodeId[node.upper()])
+        if beat is not None:
+            return now - beat[0]
+        if self.first_heartbeat is None:
+            return 0.0
+        return max(0.0, now - self.first_heartbeat - STARTUP_GRACE_S)
 
     def line(self) -> str:
         now = time.monotonic()
@@ -193,6 +258,11 @@ class Recorder:
         for msg in batch:
             for listener in self.listeners:
                 listener.on_message_received(msg)
+        if batch:  # bus.log grows as the run goes: whole lines, even if we are killed
+            for listener in self.listeners:
+                file = getattr(listener, "file", None)
+                if file is not None:
+                    file.flush()
 
     def _run(self) -> None:
         try:
@@ -218,25 +288,68 @@ def start_nodes(commands: Mapping[str, list[str]], run_dir: Path) -> dict[str, s
     which then stops the nodes in order (:func:`terminate`).
     """
     procs = {}
+    env = {**os.environ, PARENT_ENV: str(os.getpid())}  # die_with_parent() in each node
     for name, cmd in commands.items():
-        with (run_dir / f"{name}.log").open("wb") as log:
-            procs[name] = subprocess.Popen(cmd, stdout=log, stderr=log, start_new_session=True)
+        with (run_dir / f"{name}.log").open("ab") as log:
+            procs[name] = subprocess.Popen(cmd, stdout=log, stderr=log, start_new_session=True,
+                                           env=env)
     return procs
 
 
-def watch(procs: Mapping[str, subprocess.Popen[bytes]], progress: Progress,
-          interrupted: Callable[[], bool], out: TextIO = sys.stdout) -> str:
-    """Print progress until every node exits: 'done', 'failed' (one exited != 0) or
-    'interrupted'.  A TTY gets a live line; a log a line when something moved (at most
-    every 5 s), or each 60 s.
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """How the nodes' run ended: ``kind`` 'done', 'failed' (a node exited with an error),
+    'lost' (a node died of a signal or fell silent), 'interrupted'; ``why`` one line."""
+
+    kind: str
+    why: str = ""
+    node: str | None = None
+
+
+def _lost(name: str, proc: subprocess.Popen[bytes], progress: Progress,
+          timeout_s: float) -> Outcome | None:
+    """Outcome for a node that exited badly or whose heartbeat stopped; None if fine."""
+    rc, tick = proc.poll(), progress.last_tick(name)
+    at = "before its first heartbeat" if tick is None else f"last tick {tick}"
+    if rc is not None and rc < 0:
+        return Outcome("lost", f"node {name} died of {signal.Signals(-rc).name} ({at})", name)
+    if rc not in (None, 0):
+        return Outcome("failed", f"node {name} exited with status {rc} ({at})", name)
+    silent = progress.silent_for(name)
+    if rc is None and silent > timeout_s and progress.tick < progress.n:  # (then: exiting)
+        return Outcome("lost", f"node {name} is alive but silent: no heartbeat for "
+                       f"{silent:.1f} s ({at}; stopped or hung)", name)
+    return None
+
+
+def watch(procs: dict[str, subprocess.Popen[bytes]], progress: Progress,
+          interrupted: Callable[[], bool], out: TextIO = sys.stdout, *,
+          heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
+          restart: Callable[[Outcome], subprocess.Popen[bytes] | None] | None = None,
+          ) -> Outcome:
+    """Print progress until every node exits, one fails, dies or falls silent
+    (:class:`Outcome`), or ``interrupted()``.  ``restart(outcome)`` may replace a lost
+    node (it returns the new process, or None to end the run).  A TTY gets a live
+    line; a log a line when something moved (at most every 5 s), or each 60 s.
     """
     tty = out.isatty()
     last, shown, width = -math.inf, "", 0
     while any(p.poll() is None for p in procs.values()):
         if interrupted():
-            return "interrupted"
-        if any(p.poll() not in (None, 0) for p in procs.values()):
-            return "failed"
+            return Outcome("interrupted", "interrupted (SIGINT or SIGTERM)")
+        for name, proc in list(procs.items()):
+            if name == "plant" and proc.poll() == 0:
+                continue  # the plant finishes first; the others follow it
+            bad = _lost(name, proc, progress, heartbeat_timeout_s)
+            if bad is None:
+                continue
+            out.write(("\n" if tty else "") + f"netsusp: {bad.why}\n")
+            again = restart(bad) if restart is not None else None
+            if again is None:
+                return bad
+            procs[name] = again
+            progress.heartbeat.pop(NodeId[name.upper()], None)  # starting up again
+            progress.first_heartbeat = time.monotonic()  # its start-up grace from now
         now, line = time.monotonic(), progress.line()
         if (tty and now - last > 0.5) or (not tty and ((line != shown and now - last > 5.0)
                                                        or now - last > 60.0)):
@@ -247,7 +360,11 @@ def watch(procs: Mapping[str, subprocess.Popen[bytes]], progress: Progress,
         time.sleep(0.05)
     out.write(("\r" + progress.line().ljust(width)) if tty else progress.line())
     out.write("\n")
-    return "done" if all(p.returncode == 0 for p in procs.values()) else "failed"
+    for name, proc in procs.items():
+        bad = _lost(name, proc, progress, math.inf)
+        if bad is not None:
+            return bad
+    return Outcome("done")
 
 
 def terminate(procs: Mapping[str, subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:

@@ -1,0 +1,212 @@
+"""Supervision and signals: the launcher notices a dead or hung node, says which, and
+ends cleanly; SIGINT, SIGTERM and SIGKILL lose nothing that was recorded.
+
+The first tests drive :func:`netsusp_nodes.supervise.watch` with real child processes
+and heartbeats fed by hand; the others run the four nodes on the udp tier and stop,
+freeze or kill them mid-run, as an engineer would.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from netsusp_core.protocol import Codec, NodeId, NodeState, NodeStatus
+from netsusp_core.scenario import load_scenario
+from netsusp_nodes import supervise
+
+ROOT = Path(__file__).resolve().parent.parent
+LONG = ROOT / "tests" / "data" / "scenarios_valid" / "long_faults.toml"
+
+
+def _child(code: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-c", code])
+
+
+class Beats:
+    """Heartbeats of chosen nodes into a Progress, every 50 ms, from a thread."""
+
+    def __init__(self, progress: supervise.Progress, nodes: set[NodeId]) -> None:
+        self.progress, self.nodes, self.codec = progress, nodes, Codec()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        tick = 0
+        while not self.stop.wait(0.05):
+            tick += 1
+            for node in list(self.nodes):
+                (frame,) = self.codec.encode(NodeStatus(node, NodeState.RUNNING, tick, 0, 0, 0))
+                self.progress.on_message_received(frame)
+
+    def __enter__(self) -> Beats:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join()
+
+
+@pytest.fixture
+def progress() -> supervise.Progress:
+    return supervise.Progress(load_scenario(ROOT / "scenarios" / "table2_a.toml"))
+
+
+@pytest.fixture
+def procs() -> Iterator[dict[str, subprocess.Popen[bytes]]]:
+    out: dict[str, subprocess.Popen[bytes]] = {}
+    yield out
+    for p in out.values():
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def test_a_node_that_exits_with_an_error_is_named_with_its_status(progress, procs) -> None:
+    procs.update(sensor=_child("import time; time.sleep(30)"),
+                 controller=_child("raise SystemExit(3)"))
+    outcome = supervise.watch(procs, progress, lambda: False, io.StringIO())
+    assert outcome.kind == "failed" and outcome.node == "controller"
+    assert "exited with status 3" in outcome.why
+
+
+def test_a_node_killed_by_a_signal_is_lost(progress, procs) -> None:
+    procs.update(sensor=_child("import os, signal; os.kill(os.getpid(), signal.SIGKILL)"),
+                 plant=_child("import time; time.sleep(30)"))
+    outcome = supervise.watch(procs, progress, lambda: False, io.StringIO())
+    assert outcome.kind == "lost" and "died of SIGKILL" in outcome.why
+
+
+def test_a_silent_node_is_lost_within_the_heartbeat_timeout(progress, procs) -> None:
+    for name in ("sensor", "controller"):
+        procs[name] = _child("import time; time.sleep(30)")
+    with Beats(progress, {NodeId.SENSOR, NodeId.CONTROLLER}) as beats:
+        time.sleep(0.3)
+        beats.nodes.discard(NodeId.CONTROLLER)  # as SIGSTOP does: alive, silent
+        t0 = time.monotonic()
+        outcome = supervise.watch(procs, progress, lambda: False, io.StringIO(),
+                                  heartbeat_timeout_s=0.4)
+        waited = time.monotonic() - t0
+    assert outcome.kind == "lost" and outcome.node == "controller"
+    assert "alive but silent" in outcome.why and "last tick" in outcome.why
+    assert waited < 5.0  # noticed (0.4 s limit); generous for a busy machine
+
+
+def test_a_restarted_node_is_watched_again(progress, procs) -> None:
+    procs.update(sensor=_child("raise SystemExit(1)"), plant=_child("import time; time.sleep(1)"))
+    replaced = []
+
+    def restart(lost: supervise.Outcome) -> subprocess.Popen[bytes] | None:
+        replaced.append(lost.node)
+        return _child("pass") if len(replaced) == 1 else None
+
+    outcome = supervise.watch(procs, progress, lambda: False, io.StringIO(), restart=restart)
+    assert replaced == ["sensor"] and outcome.kind == "done"
+
+
+def test_interrupted_is_reported_as_such(progress, procs) -> None:
+    procs["sensor"] = _child("import time; time.sleep(30)")
+    assert supervise.watch(procs, progress, lambda: True, io.StringIO()).kind == "interrupted"
+
+
+# -- the four nodes on the udp tier ------------------------------------------------------
+
+def _start(tmp_path: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "netsusp_nodes.launch", "--scenario", str(LONG), "--transport",
+         "udp", "--results", str(tmp_path), "--run-id", "run"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def _wait_for_ticks(run: Path, launcher: subprocess.Popen[str], frames: int = 2000) -> None:
+    """Until the recorder has logged ``frames`` frames (the loop is ticking)."""
+    log = run / "bus.log"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and launcher.poll() is None:
+        if log.exists() and log.stat().st_size > frames * 45:  # ~45 bytes a line
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"the run did not start ticking: {launcher.poll()}")
+
+
+def _node_pids(run: Path) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmd = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"netsusp_nodes." in cmd and str(run).encode() in cmd:
+                out.append(int(entry.name))
+    return out
+
+
+def _whole_lines(path: Path) -> list[can.Message]:
+    text = path.read_text()
+    assert text.endswith("\n")  # the last line is whole
+    with can.LogReader(str(path)) as reader:
+        return list(reader)
+
+
+def test_sigint_stops_every_node_and_writes_the_partial_run(tmp_path: Path) -> None:
+    launcher, run = _start(tmp_path), tmp_path / "run"
+    _wait_for_ticks(run, launcher)
+    launcher.send_signal(signal.SIGINT)
+    out, err = launcher.communicate(timeout=60)
+    assert launcher.returncode == 130, err
+    assert "Traceback" not in out + err
+    metrics = json.loads((run / "metrics.json").read_text())
+    n = load_scenario(LONG).n_ticks
+    assert metrics["interrupted"] is True and 0 < metrics["ticks_done"] < n
+    assert metrics["plant"]["interrupted"] is True
+    # the partial run still equals the offline prediction over the ticks it did
+    assert max(metrics["relative_difference"].values()) <= 1e-9
+    frames = _whole_lines(run / "bus.log")
+    assert len(frames) > 1000
+    assert not _node_pids(run)
+    assert f"partial run: {metrics['ticks_done']} of {n} ticks" in out
+
+
+def test_a_frozen_controller_ends_the_run_with_exit_5(tmp_path: Path) -> None:
+    launcher, run = _start(tmp_path), tmp_path / "run"
+    _wait_for_ticks(run, launcher)
+    (pid,) = [p for p in _node_pids(run)
+              if b"netsusp_nodes.controller" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        out, err = launcher.communicate(timeout=60)
+    finally:
+        try:
+            os.kill(pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+    assert launcher.returncode == 5, err + out[-2000:]
+    assert "node controller is alive but silent" in out + err
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["interrupted"] is True and metrics["controller_node"] is None
+    assert not _node_pids(run)
+
+
+def test_the_nodes_die_with_a_killed_launcher(tmp_path: Path) -> None:
+    launcher, run = _start(tmp_path), tmp_path / "run"
+    _wait_for_ticks(run, launcher)
+    launcher.kill()  # SIGKILL: no handler runs; the parent-death signal does the rest
+    launcher.communicate(timeout=30)
+    deadline = time.monotonic() + 30
+    while _node_pids(run) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _node_pids(run)
+    assert len(_whole_lines(run / "bus.log")) > 1000  # flushed as it went

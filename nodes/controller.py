@@ -45,6 +45,8 @@ class ControllerReport(NodeReport):
     controller: str  # a key of netsusp_core.design.DESIGNS
     road_information: RoadInformation
     buffer1: BufferReport
+    #: Realtime: the tick of the first SYNC it heard (> 0: it rejoined a running loop).
+    joined_at_tick: int | None = None
 
 
 class ControllerNode(Node):
@@ -64,7 +66,7 @@ class ControllerNode(Node):
         self.sync_at: dict[int, float] = {}  # tick -> arrival time of SYNC(tick) [s]
         self.last_sync: float | None = None  # arrival of the SYNC of the last tick run [s]
         self.next_tick = 0
-
+        self.joined_at: int | None = None  # realtime: the tick it started at
     def reads(self) -> tuple[str, ...]:
         return (*self.codec.messages(SensorSample, Identity.RX), *self.listens)
 
@@ -73,6 +75,10 @@ class ControllerNode(Node):
             return
         if isinstance(record, SyncRecord):
             self.sync_at[record.tick] = self.clock.arrival(msg.timestamp)
+            if self.joined_at is None and self.clock.realtime:
+                # the first SYNC heard: 0 at a start, later when restarted mid-run (it
+                # rejoins with empty buffers while the actuator is fail-safe)
+                self.joined_at = self.next_tick = record.tick
         elif isinstance(record, FaultStats):
             self.barriers += record.channel is FaultChannel.SENSOR_TO_CONTROLLER
         elif (sample := self.assembler.add_result(result)) is not None:
@@ -110,7 +116,8 @@ class ControllerNode(Node):
         return ControllerReport(
             **self.common_report(), controller=self.stage.controller.law.name,
             road_information=self.stage.road_information,
-            buffer1=BufferReport.of(self.stage.buffer, self.next_tick))
+            buffer1=BufferReport.of(self.stage.buffer, self.next_tick - (self.joined_at or 0)),
+            joined_at_tick=self.joined_at)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,6 +13,7 @@ from netsusp_core.protocol import (
     ActuatorCommand,
     Codec,
     E2EStatus,
+    FailSafeReason,
     FaultChannel,
     FaultStats,
     Identity,
@@ -273,7 +274,7 @@ def test_node_status_node_mismatch_is_bad_signal() -> None:
     codec = Codec()
     frame = codec.encode_signals("NODE_STATUS_SENSOR", {
         "NODE": 3, "STATE": 1, "TICK": 0, "E2E_ERRORS": 0, "DEADLINE_MISSES": 0,
-        "BUS_ERRORS": 0})
+        "BUS_ERRORS": 0, "FAILSAFE_REASON": 0})
     r = codec.decode(frame)
     assert r.reason is Rejection.BAD_SIGNAL
     assert "NODE_STATUS_SENSOR" in r.detail and "NODE" in r.detail
@@ -337,7 +338,8 @@ def test_counters_and_stamps_wrap_on_the_wire(codec: Codec) -> None:
     status = NodeStatus(NodeId.INJECTOR, NodeState.RUNNING, 70_000, e2e_errors=65_537,
                         bus_errors=257)
     decoded = receiver.decode(codec.encode(status)[0]).record
-    assert decoded == NodeStatus(NodeId.INJECTOR, NodeState.RUNNING, 70_000 - 65_536, 1, 0, 1)
+    # BUS_ERRORS is 4 bits and saturates: 257 transmit failures read 15 ("15 or more").
+    assert decoded == NodeStatus(NodeId.INJECTOR, NodeState.RUNNING, 70_000 - 65_536, 1, 0, 15)
     stats = FaultStats(FaultChannel.SENSOR_TO_CONTROLLER, duplicated=4097)
     decoded_stats = receiver.decode(codec.encode(stats)[0]).record
     assert isinstance(decoded_stats, FaultStats) and decoded_stats.duplicated == 1
@@ -347,6 +349,49 @@ def test_counters_and_stamps_wrap_on_the_wire(codec: Codec) -> None:
     assert unwrapped == ActuatorCommand(200_000, 1.0)
     node = Codec().decode(codec.encode(status)[0], reference_tick=69_000).record
     assert isinstance(node, NodeStatus) and node.tick == 70_000
+
+
+@pytest.mark.parametrize("frame_format", ["classic", "fd"])
+def test_command_valid_is_bit_52_of_actuator_cmd(frame_format: str) -> None:
+    codec = Codec(default_dbc_path(frame_format))  # type: ignore[arg-type]
+    for valid in (True, False):
+        frame = codec.encode(ActuatorCommand(7, 0.0, valid=valid))[0]
+        # bit 52 = byte 6, bit 4 (Intel, counted from bit 0 of byte 0); FORCE 0, bits 53.. 0
+        assert frame.data[6] == (0x10 if valid else 0x00)
+        assert frame.data[7] == 0
+        back = Codec(default_dbc_path(frame_format)).decode(codec.forward(frame))  # type: ignore[arg-type]
+        assert back.record == ActuatorCommand(7, 0.0, valid=valid)
+    assert ActuatorCommand(1, 2.0).valid is True  # the default: existing calls still command
+    assert ActuatorCommand(1, 2.0, 0).valid is False  # type: ignore[arg-type]
+    for bad in (2, 0.5, "yes"):
+        with pytest.raises(ProtocolError, match="ActuatorCommand.valid"):
+            ActuatorCommand(1, 2.0, bad)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("frame_format", ["classic", "fd"])
+def test_failsafe_reason_is_the_high_nibble_of_byte_7(frame_format: str) -> None:
+    codec = Codec(default_dbc_path(frame_format))  # type: ignore[arg-type]
+    for reason, name in enumerate(("NONE", "NO_COMMAND", "SENSOR_HOLD", "RECOVERING",
+                                   "PEER_LOST")):
+        assert FailSafeReason[name] == reason
+        status = NodeStatus(NodeId.PLANT, NodeState.FAIL_SAFE, 0, bus_errors=3,
+                            reason=FailSafeReason(reason))
+        frame = codec.encode(status)[0]
+        assert frame.data[7] == reason << 4 | 3  # bits 60..63 reason, 56..59 bus errors
+        assert codec.decode(frame).record == status
+    assert NodeStatus(NodeId.PLANT, NodeState.RUNNING, 0).reason is FailSafeReason.NONE
+    data = bytearray(codec.encode(NodeStatus(NodeId.PLANT, NodeState.RUNNING, 0))[0].data)
+    data[7] = 5 << 4  # not in the value table
+    r = codec.decode(can.Message(arbitration_id=codec.frame_id("NODE_STATUS_PLANT"),
+                                 is_extended_id=False, data=data, is_fd=codec.spec.is_fd))
+    assert r.reason is Rejection.BAD_SIGNAL and "FAILSAFE_REASON" in r.detail
+
+
+def test_bus_errors_saturate_at_15(codec: Codec) -> None:
+    for sent, wire in ((0, 0), (14, 14), (15, 15), (16, 15), (10**6, 15)):
+        frame = codec.encode(NodeStatus(NodeId.SENSOR, NodeState.RUNNING, 0,
+                                        bus_errors=sent))[0]
+        assert frame.data[7] & 0x0F == wire
 
 
 def test_unwrap_stamp() -> None:

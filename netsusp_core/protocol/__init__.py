@@ -35,6 +35,7 @@ from .quantise import dbc_wire, force_quantiser, sample_quantiser, signal_quanti
 from .records import (
                   ActuatorCommand,
                   EncodableRecord,
+                  FailSafeReason,
                   FaultChannel,
                   FaultStats,
                   Identity,
@@ -61,7 +62,7 @@ from .timing import (
 __all__ = [
     "RECORD_FIELDS", "SAMPLE_LAYOUTS", "STAMP_BITS", "ActuatorCommand", "BusLoad", "Codec",
     "DBC_FILES", "DecodeResult", "E2EChecker", "E2ECounters", "E2EProtector", "E2EStatus",
-    "EncodableRecord", "FaultChannel", "FaultStats", "Identity", "MessageSpec", "NodeId",
+    "EncodableRecord", "FailSafeReason", "FaultChannel", "FaultStats", "Identity", "MessageSpec", "NodeId",
     "NodeState", "NodeStatus", "PlantTruth", "ProtocolSpec", "Record", "Rejection",
     "SampleAssembler", "SamplePart", "SensorSample", "SignalSpec",
     "SyncRecord", "bus_load", "crc8_sae_j1850", "dbc_wire", "default_dbc_path",

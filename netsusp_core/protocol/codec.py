@@ -73,11 +73,12 @@ def sample_frames(spec: ProtocolSpec, kind: type[Sample]) -> tuple[tuple[str, tu
 
 _STATUS = (("node", "NODE"), ("state", "STATE"), ("tick", "TICK"),
            ("e2e_errors", "E2E_ERRORS"), ("deadline_misses", "DEADLINE_MISSES"),
-           ("bus_errors", "BUS_ERRORS"))
+           ("bus_errors", "BUS_ERRORS"), ("reason", "FAILSAFE_REASON"))
 #: One-frame records: logical message -> (record type, (field, signal) pairs).
 RECORD_FIELDS: dict[str, tuple[type[Record], tuple[tuple[str, str], ...]]] = {
     "SYNC": (SyncRecord, (("tick", "TICK"), ("period_us", "PERIOD_US"))),
-    "ACTUATOR_CMD": (ActuatorCommand, (("stamp", "STAMP"), ("force", "FORCE"))),
+    "ACTUATOR_CMD": (ActuatorCommand, (("stamp", "STAMP"), ("force", "FORCE"),
+                                       ("valid", "COMMAND_VALID"))),
     "FAULT_STATS": (FaultStats, (("channel", "CHANNEL"), ("dropped", "DROPPED"),
                                  ("delayed", "DELAYED"), ("corrupted", "CORRUPTED"),
                                  ("duplicated", "DUPLICATED"))),
@@ -166,7 +167,7 @@ class Codec:
     >>> hex(frame.arbitration_id)
     '0x21'
     >>> Codec().decode(codec.forward(frame)).record
-    ActuatorCommand(stamp=7, force=120.5)
+    ActuatorCommand(stamp=7, force=120.5, valid=True)
     """
 
     def __init__(self, dbc_path: str | os.PathLike[str] | None = None) -> None:
@@ -250,12 +251,12 @@ class Codec:
         for name, value in values.items():
             if isinstance(value, float) and not math.isfinite(value):
                 raise EncodeError(f"message {message}: signal {name} is {value}")
-        for name, _, modulus in m.wraps:
+        for name, wrap, modulus in m.wraps:
             raw = values.get(name)
             if isinstance(raw, bool) or not isinstance(raw, int) or raw < 0:
                 raise EncodeError(f"message {message}: signal {name} must be an integer >= 0,"
                                   f" got {raw!r}")
-            values[name] = raw % modulus
+            values[name] = min(raw, modulus - 1) if wrap == "SATURATE" else raw % modulus
         if m.spec.e2e is not None:
             if counter is None:
                 counter = self.protector.next_counter(message)
@@ -298,7 +299,8 @@ class Codec:
             logical = _LOGICAL[type(record)]
         else:
             raise EncodeError(f"cannot encode {type(record).__name__}: not a netsusp record")
-        return [(logical, {sig: getattr(record, f) for f, sig in RECORD_FIELDS[logical][1]})]
+        signals = {sig: getattr(record, f) for f, sig in RECORD_FIELDS[logical][1]}
+        return [(logical, {s: int(v) if isinstance(v, bool) else v for s, v in signals.items()})]
 
     def forward(self, msg: can.Message) -> can.Message | None:
         """The RX copy of a TX frame, payload unchanged and unchecked (else None): the injector's."""

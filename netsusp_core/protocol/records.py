@@ -16,7 +16,7 @@ from typing import Any, TypeAlias
 
 from netsusp_core.errors import ProtocolError
 
-__all__ = ["Identity", "NodeId", "NodeState", "FaultChannel", "SyncRecord", "ActuatorCommand",
+__all__ = ["Identity", "NodeId", "NodeState", "FailSafeReason", "FaultChannel", "SyncRecord", "ActuatorCommand",
            "SensorSample", "PlantTruth", "SamplePart", "NodeStatus", "FaultStats", "Record",
            "EncodableRecord"]
 
@@ -46,6 +46,19 @@ class NodeState(IntEnum):
     FAIL_SAFE = 3
 
 
+class FailSafeReason(IntEnum):
+    """The ``FAILSAFE_REASON`` signal of NODE_STATUS (the DBC's value table): why a node is
+    in :attr:`NodeState.FAIL_SAFE`, or leaving it."""
+
+    NONE = 0
+    #: The actuator's watchdog: no fresh valid command.
+    NO_COMMAND = 1
+    #: The controller: buffer 1 held a sample beyond its limit.
+    SENSOR_HOLD = 2
+    RECOVERING = 3
+    PEER_LOST = 4
+
+
 class FaultChannel(IntEnum):
     """The ``CHANNEL`` signal of FAULT_STATS (the DBC's value table)."""
 
@@ -65,6 +78,11 @@ def _check(record: object) -> None:
                     if isinstance(value, bool | float):
                         raise TypeError
                     value = operator.index(value)
+            elif kind == "bool":
+                if type(value) is not bool:  # 0 / 1 from the wire; not 2, 0.5 or "yes"
+                    if isinstance(value, float) or operator.index(value) not in (0, 1):
+                        raise TypeError
+                    value = bool(value)
             elif kind == "float":
                 if math.isnan(value := float(value)):
                     raise ProtocolError(f"{name}.{field} is NaN")
@@ -98,7 +116,8 @@ def _field_kinds(record: Any) -> tuple[tuple[str, str, int | None], ...]:
     return tuple(out)
 
 
-_ENUMS: dict[str, type[IntEnum]] = {e.__name__: e for e in (NodeId, NodeState, FaultChannel)}
+_ENUMS: dict[str, type[IntEnum]] = {e.__name__: e for e in (NodeId, NodeState, FailSafeReason,
+                                                             FaultChannel)}
 
 
 class _Record:
@@ -120,10 +139,15 @@ class SyncRecord(_Record):
 
 @dataclass(frozen=True, slots=True)
 class ActuatorCommand(_Record):
-    """ACTUATOR_CMD: the force u(k) [N], stamped with the k of the state it came from."""
+    """ACTUATOR_CMD: the force u(k) [N], stamped with the k of the state it came from.
+
+    ``valid`` False (COMMAND_VALID 0) means the controller is not commanding: the actuator
+    must not use ``force`` (send 0).
+    """
 
     stamp: int
     force: float
+    valid: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,7 +199,11 @@ class SamplePart(_Record):
 
 @dataclass(frozen=True, slots=True)
 class NodeStatus(_Record):
-    """NODE_STATUS_<node>: heartbeat, state, tick, error counters (mod 2**bits on the wire)."""
+    """NODE_STATUS_<node>: heartbeat, state, tick, error counters, fail-safe reason.
+
+    ``tick``, ``e2e_errors`` and ``deadline_misses`` travel mod 2**bits; ``bus_errors``
+    saturates at 15 on the wire; ``reason`` says why the node is in FAIL_SAFE.
+    """
 
     node: NodeId
     state: NodeState
@@ -183,6 +211,7 @@ class NodeStatus(_Record):
     e2e_errors: int = 0
     deadline_misses: int = 0
     bus_errors: int = 0
+    reason: FailSafeReason = FailSafeReason.NONE
 
 
 @dataclass(frozen=True, slots=True)

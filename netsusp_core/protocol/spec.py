@@ -25,7 +25,9 @@ from .records import Identity
 __all__ = ["DBC_FILES", "FD_LENGTHS", "SignalSpec", "E2ESpec", "MessageSpec", "ProtocolSpec",
            "default_dbc_path", "load_spec"]
 
-WrapKind = Literal["NONE", "TICK", "COUNT"]
+#: NetsuspWrap: TICK and COUNT travel mod 2**bits (receivers unwrap or difference them);
+#: SATURATE is a counter that sticks at its maximum on encode.
+WrapKind = Literal["NONE", "TICK", "COUNT", "SATURATE"]
 SendType = Literal["PER_TICK", "CYCLIC"]
 
 
@@ -189,7 +191,7 @@ def _signal(msg: Any, sig: Any, db: Any) -> SignalSpec:
     if sig.minimum is None or sig.maximum is None:
         raise ProtocolError(f"{where} has no [min|max] range")
     wrap = _attribute(sig, db, "NetsuspWrap") or "NONE"
-    if wrap not in ("NONE", "TICK", "COUNT"):
+    if wrap not in ("NONE", "TICK", "COUNT", "SATURATE"):
         raise ProtocolError(f"{where} has NetsuspWrap {wrap!r}")
     spec = SignalSpec(
         name=sig.name, start=int(sig.start), length=int(sig.length),

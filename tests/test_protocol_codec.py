@@ -206,7 +206,8 @@ def test_e2e_sequence_rules_come_from_the_dbc_alone() -> None:
     frames = [Codec().encode(ActuatorCommand(k, 1.0), identity="rx", counter=c)[0]
               for k, c in ((0, 0), (15, 0), (2, 2), (1, 1))]  # 14 lost, then two late ones
     assert [receiver.decode(f).status for f in frames] == [E2EStatus.OK] * 4
-    assert receiver.counters("ACTUATOR_CMD_RX").lost == 0
+    # Lost by the stamps: 0..15 sent, 0 15 2 1 arrived, so 3..14 never did.
+    assert receiver.counters("ACTUATOR_CMD_RX").lost == 12
 
 
 def test_check_false_verifies_crc_but_keeps_no_state(codec: Codec) -> None:

@@ -16,7 +16,7 @@ from netsusp_core.protocol import (
     p11_crc,
     p11_seed,
 )
-from netsusp_core.protocol.e2e import P11_MAX_COUNTER
+from netsusp_core.protocol.e2e import P11_MAX_COUNTER, STAMP_WINDOW
 
 
 def p11_protect(data: bytes, data_id: int, counter: int, *, mode: str = "BOTH") -> bytes:
@@ -99,7 +99,7 @@ def test_checker_statuses_and_counters() -> None:
     assert set(c.all_counters()) == {"M"}
     assert c.counters("other").ok == 0
     assert counts.snapshot() == {"ok": 4, "repeated": 1, "wrong_sequence": 2, "error": 2,
-                                 "no_new_data": 1, "lost": 2}
+                                 "no_new_data": 1, "lost": 2, "duplicated": 0}
     with pytest.raises(ProtocolError, match="not E2E protected"):
         c.check("NOPE", 0)
 
@@ -137,3 +137,69 @@ def test_checker_rule_matches_profile11_definition(max_delta: int, seq: list[int
             )
             assert status is expected
         last = counter
+
+
+# -- stamp-ordered messages (behind the fault injector): lost and duplicated by stamp ------
+
+
+def test_stamp_ordered_lost_and_duplicated_hand_worked() -> None:
+    # The sender stamps 0..9.  The network drops 3 and 7, delays 5 behind 6 and sends 8
+    # twice, so the receiver sees 0 1 2 4 6 5 8 8 9.  By hand, after each arrival, the
+    # stamps missing between the lowest and the highest received:
+    #   0:{}  1:{}  2:{}  4:{3}  6:{3,5}  5:{3}  8:{3,7}  8 (copy):{3,7}  9:{3,7}
+    c = E2EChecker({"RX": 1}, stamp_ordered={"RX"})
+    lost, dup = [], []
+    for counter, stamp in enumerate((0, 1, 2, 4, 6, 5, 8, 8, 9)):
+        assert c.check("RX", counter % 15, stamp) is E2EStatus.OK  # any counter: by stamp
+        lost.append(c.counters("RX").lost)
+        dup.append(c.counters("RX").duplicated)
+    assert lost == [0, 0, 0, 1, 2, 1, 2, 2, 2]
+    assert dup == [0, 0, 0, 0, 0, 0, 0, 1, 1]
+    counts = c.counters("RX")
+    assert (counts.ok, counts.lost, counts.duplicated, counts.rejected) == (9, 2, 1, 0)
+
+
+def test_stamp_ordered_overtaken_frames_are_not_losses() -> None:
+    # The bug of "536 lost where 11 were dropped": behind the injector a frame overtaken
+    # by its successor arrives with a counter one *behind*, which a counter check reads
+    # as delta 14 (13 lost).  Counters and stamps 0 2 1 3 5 4: nothing was lost.
+    c = E2EChecker({"RX": 14}, stamp_ordered={"RX"})
+    for k in (0, 2, 1, 3, 5, 4):
+        assert c.check("RX", k, k) is E2EStatus.OK
+    assert c.counters("RX").lost == 0
+    by_counter = E2EChecker({"RX": 14})  # what the alive counter alone says
+    for k in (0, 2, 1, 3, 5, 4):
+        by_counter.check("RX", k)
+    assert by_counter.counters("RX").lost == 1 + 13 + 1 + 1 + 13  # 29 "lost", none was
+
+
+def test_stamp_ordered_first_frames_out_of_order_and_the_wrap() -> None:
+    c = E2EChecker({"RX": 1}, stamp_ordered={"RX"})
+    for stamp, lost in ((2, 0), (0, 1), (1, 0)):  # 2 first; 0 leaves 1 missing; 1 fills it
+        c.check("RX", 0, stamp)
+        assert c.counters("RX").lost == lost
+    w = E2EChecker({"RX": 1}, stamp_ordered={"RX"})  # 16-bit stamps: 65535 -> 0 is +1
+    for stamp, lost in ((65534, 0), (65535, 0), (1, 1), (0, 0), (2, 0)):
+        w.check("RX", 0, stamp)
+        assert w.counters("RX").lost == lost
+    old = E2EChecker({"RX": 1}, stamp_ordered={"RX"})
+    old.check("RX", 0, 5000)
+    old.check("RX", 0, 5000 - STAMP_WINDOW)  # older than the window: neither lost nor copy
+    assert (old.counters("RX").lost, old.counters("RX").duplicated) == (0, 0)
+
+
+@settings(max_examples=300)
+@given(st.data())
+def test_stamp_ordered_counts_match_the_sets(data: st.DataObject) -> None:
+    # Any stream of stamps (drops, copies, reordering within the window): lost is the
+    # number of stamps between the lowest and the highest received that never arrived,
+    # duplicated the arrivals beyond the first of each stamp.
+    start = data.draw(st.integers(0, 65535))
+    sent = data.draw(st.lists(st.integers(0, 200), min_size=1, max_size=120))
+    arrivals = data.draw(st.permutations(sent))
+    c = E2EChecker({"RX": 1}, stamp_ordered={"RX"})
+    for offset in arrivals:
+        c.check("RX", 0, (start + offset) % 65536)
+    got = set(arrivals)
+    assert c.counters("RX").lost == max(got) - min(got) + 1 - len(got)
+    assert c.counters("RX").duplicated == len(arrivals) - len(got)

@@ -120,7 +120,8 @@ def test_checked_in_broken_frames() -> None:
     assert "NODE_STATUS_SENSOR" in details[12] and "NODE" in details[12]
     assert "NODE_STATUS_PLANT" in details[13] and "STATE" in details[13]
     rx, tx = codec.counters("ACTUATOR_CMD_RX"), codec.counters("ACTUATOR_CMD_TX")
-    assert (rx.ok, rx.repeated, rx.lost) == (3, 0, 0)  # ordered by STAMP, not by counter
+    # Ordered by STAMP, not by counter: stamps 100, 100 (a copy), 110: 101..109 missing.
+    assert (rx.ok, rx.repeated, rx.duplicated, rx.lost) == (3, 0, 1, 9)
     assert (tx.ok, tx.repeated, tx.wrong_sequence) == (2, 1, 1)
     assert codec.counters("SENSOR_STATE_A_RX").error == 1
     with pytest.raises(ValueError, match="WRONG_SEQUENCE"):  # DecodeError is a ValueError

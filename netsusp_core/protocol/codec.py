@@ -179,8 +179,13 @@ class Codec:
         _check_mapping(self.spec, self._layouts)
         self.protector = E2EProtector()
         e2e = {n: m.e2e for n, m in self.spec.messages.items() if m.e2e}
+        stamp_ordered = {n for n, e in e2e.items() if e.sequence == "STAMP"}
+        moduli = {self.spec.messages[n].signal("STAMP").modulus for n in stamp_ordered}
+        if len(moduli) > 1:
+            raise ProtocolError(f"DBC: the stamp-ordered messages' STAMPs differ in width "
+                                f"(moduli {sorted(moduli)}); one width is needed")
         self.checker = E2EChecker({n: e.max_delta_counter for n, e in e2e.items()},
-                                  {n for n, e in e2e.items() if e.sequence == "STAMP"})
+                                  stamp_ordered, moduli.pop() if moduli else 1 << 16)
         self._rejected: Counter[Rejection] = Counter()
 
     def frame_id(self, message: str) -> int:
@@ -371,6 +376,7 @@ class Codec:
             if not lo <= values[name] <= hi and values[name] not in choices:
                 raise _Rejected(Rejection.BAD_SIGNAL, f"message {spec.name}: signal {name} "
                                 f"value {values[name]} outside its DBC range", counter, None)
+        stamp = values.get("STAMP")  # the wire's, before unwrapping: the E2E stamp order
         for name, wrap, _ in m.wraps if reference_tick is not None else ():
             if wrap == "TICK":
                 values[name] = unwrap_stamp(values[name], reference_tick or 0)
@@ -381,7 +387,7 @@ class Codec:
                             None) from None
         if spec.e2e is None:
             return record, None, None
-        status = self.checker.check(spec.name, counter or 0) if check else E2EStatus.OK
+        status = self.checker.check(spec.name, counter or 0, stamp) if check else E2EStatus.OK
         if status is not E2EStatus.OK:
             raise _Rejected(Rejection[status.value], f"message {spec.name}: E2E_COUNTER "
                             f"{counter}: E2E {status.value}", counter, status)

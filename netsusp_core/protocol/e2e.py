@@ -6,6 +6,8 @@ payload but the CRC byte.  CRC-8 SAE J1850 (poly 0x1D) from 0x00 without final X
 reproduces the published vectors (8 zero bytes, ID 0x123: ``cc 00 ..``, ``91 01 ..``;
 NIBBLE ``2a 10 ..``); the catalogue CRC starts at 0xFF, XORs 0xFF (check value 0x4B).
 Statuses follow ``E2E_PCheckStatusType``; OKSOMELOST is OK with :attr:`E2ECounters.lost`.
+Messages ordered by their stamps (behind the fault injector) count losses and copies by
+stamp instead (:class:`E2EChecker`).
 """
 
 from __future__ import annotations
@@ -17,12 +19,15 @@ from typing import Literal
 
 from netsusp_core.errors import ProtocolError
 
-__all__ = ["P11_MAX_COUNTER", "crc8_sae_j1850", "p11_seed", "p11_crc", "E2EStatus", "E2ECounters",
+__all__ = ["P11_MAX_COUNTER", "STAMP_WINDOW", "crc8_sae_j1850", "p11_seed", "p11_crc", "E2EStatus", "E2ECounters",
            "E2EProtector", "E2EChecker"]
 
 #: Largest valid Profile 11 counter; counters count 0..14, so differences are mod 15.
 P11_MAX_COUNTER = 14
 _MODULUS = P11_MAX_COUNTER + 1
+#: Stamps a stamp-ordered receiver remembers below the highest one received, to tell a
+#: late frame (it takes its ``lost`` back) from a copy (``duplicated``).
+STAMP_WINDOW = 1024
 
 
 def _table(poly: int = 0x1D) -> tuple[int, ...]:
@@ -83,7 +88,15 @@ class E2EStatus(Enum):
 
 @dataclass(slots=True)
 class E2ECounters:
-    """Receive counters of one message; ``lost``: frames inferred lost from counter gaps."""
+    """Receive counters of one message.
+
+    ``lost``: frames that have not arrived -- from counter gaps on a counter-checked link;
+    on a stamp-ordered one the stamps missing between the lowest and the highest stamp
+    received so far (a late frame that still arrives takes its count back; losses before
+    the first or after the last frame received cannot be seen, NO_NEW_DATA counts those
+    ticks).  ``duplicated``: stamp-ordered frames whose stamp had already arrived (OK for
+    E2E: the play-out buffer discards the copy).
+    """
 
     ok: int = 0
     repeated: int = 0
@@ -91,6 +104,7 @@ class E2ECounters:
     error: int = 0
     no_new_data: int = 0
     lost: int = 0
+    duplicated: int = 0
     last: int | None = None  # last accepted counter (None before the first frame)
 
     @property
@@ -116,6 +130,38 @@ class E2EProtector:
         return value
 
 
+class _Stamps:
+    """What a stamp-ordered receiver knows of one message's stamps (mod ``modulus``)."""
+
+    __slots__ = ("highest", "seen", "span")
+
+    def __init__(self, stamp: int) -> None:
+        self.highest = stamp  # highest stamp received (modular: the newest)
+        self.seen = 1  # bit i: stamp highest - i received, i < STAMP_WINDOW
+        self.span = 1  # stamps from the lowest received to the highest, both included
+
+    def add(self, stamp: int, modulus: int, c: E2ECounters) -> None:
+        """Count ``stamp``'s arrival in ``c.lost`` and ``c.duplicated``."""
+        ahead = (stamp - self.highest) % modulus
+        if 0 < ahead < modulus // 2:  # newer: the stamps in between are missing (so far)
+            c.lost += ahead - 1
+            self.seen = ((self.seen << ahead) | 1) & ((1 << STAMP_WINDOW) - 1)
+            self.highest, self.span = stamp, self.span + ahead
+            return
+        back = (modulus - ahead) % modulus  # 0: the highest again
+        if back >= STAMP_WINDOW:
+            return  # older than the window: cannot tell a copy from a late frame
+        if self.seen >> back & 1:
+            c.duplicated += 1
+            return
+        self.seen |= 1 << back
+        if back < self.span:  # a late frame: it was counted lost
+            c.lost -= 1
+        else:  # below the lowest so far: the stamps in between are missing
+            c.lost += back - self.span
+            self.span = back + 1
+
+
 class E2EChecker:
     """Receiver side: Profile 11 sequence check and counters, per message.
 
@@ -123,13 +169,19 @@ class E2EChecker:
     (``delta - 1`` frames lost); otherwise WRONG_SEQUENCE.  After any CRC-valid frame the
     checker resynchronises to its counter (as AUTOSAR does): one jump costs one rejected
     frame.  The first frame of a message is OK.  ``max_delta_counter``: per message
-    name, 1..14 (the DBC's ``E2EMaxDeltaCounter``).  Messages in ``stamp_ordered`` (the
-    DBC's ``NetsuspE2ESequence`` STAMP) are ordered by their stamps elsewhere: any valid
-    counter is OK and no loss is inferred.
+    name, 1..14 (the DBC's ``E2EMaxDeltaCounter``).
+
+    Messages in ``stamp_ordered`` (the DBC's ``NetsuspE2ESequence`` STAMP) are ordered by
+    their stamps elsewhere (the play-out buffers): any valid counter is OK, and the
+    counters count by stamp (``stamp`` of :meth:`check`, the wire value mod
+    ``stamp_modulus``): ``lost`` the stamps missing between the lowest and the highest
+    received, ``duplicated`` the copies.  The alive counter cannot do this behind a
+    network that delays and reorders: a frame overtaken by its successor looks like 13
+    lost frames.
     """
 
     def __init__(self, max_delta_counter: Mapping[str, int],
-                 stamp_ordered: Collection[str] = ()) -> None:
+                 stamp_ordered: Collection[str] = (), stamp_modulus: int = 1 << 16) -> None:
         for name, value in max_delta_counter.items():
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 14:
                 raise ProtocolError(
@@ -137,7 +189,9 @@ class E2EChecker:
                 )
         self._max = dict(max_delta_counter)
         self._stamp_ordered = frozenset(stamp_ordered)
+        self._stamp_modulus = stamp_modulus
         self._counters: dict[str, E2ECounters] = {}
+        self._stamps: dict[str, _Stamps] = {}
 
     def max_delta(self, message: str) -> int:
         """MaxDeltaCounter of ``message``."""
@@ -154,8 +208,11 @@ class E2EChecker:
         """The counters of every message seen so far, by name."""
         return dict(sorted(self._counters.items()))
 
-    def check(self, message: str, counter: int) -> E2EStatus:
-        """Check the counter of a frame whose CRC and layout are already good."""
+    def check(self, message: str, counter: int, stamp: int | None = None) -> E2EStatus:
+        """Check the counter of a frame whose CRC and layout are already good.
+
+        ``stamp``: the frame's wire stamp, counted for a stamp-ordered message.
+        """
         c = self.counters(message)
         if not 0 <= counter <= P11_MAX_COUNTER:
             c.error += 1
@@ -163,6 +220,13 @@ class E2EChecker:
         last, c.last = c.last, counter
         if message in self._stamp_ordered:
             c.ok += 1
+            if stamp is not None:
+                stamp %= self._stamp_modulus
+                track = self._stamps.get(message)
+                if track is None:
+                    self._stamps[message] = _Stamps(stamp)
+                else:
+                    track.add(stamp, self._stamp_modulus, c)
             return E2EStatus.OK
         delta = 1 if last is None else (counter - last) % _MODULUS
         if delta == 0:

@@ -23,6 +23,13 @@ Example (``scenarios/table2_a.toml``)::
     [controller_to_actuator]
     delay_bound_s = 0.4
     delivery_probability = 0.95
+
+    [failsafe]           # optional; these are the defaults (docs/nodes.md, *The `[failsafe]` table*)
+    enabled = true       # false: no watchdog, buffer 2 holds for ever (the paper)
+    watchdog_periods = 3
+    ramp_periods = 5
+    recovery_commands = 3
+    sensor_hold_limit = 3
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ from netsusp_core.design import (
     design,
 )
 from netsusp_core.errors import NetsuspError, ScenarioError
+from netsusp_core.failsafe import FailSafeLimits
 from netsusp_core.loop import RoadInformation
 from netsusp_core.plant import MassReading, QuarterCarParameters, discretise
 from netsusp_core.road import ISO_8608_CLASSES, RoadParameters, exosystem
@@ -131,6 +139,9 @@ class Scenario:
     description: str = ""
     frame_format: FrameFormat = FrameFormat.CLASSIC
     realtime: RealtimeLimits = RealtimeLimits()
+    #: The actuator's watchdog and the controller's sensor-hold limit (the ``[failsafe]``
+    #: table); None when ``enabled = false``: buffer 2 holds for ever (the paper).
+    failsafe: FailSafeLimits | None = FailSafeLimits()
 
     @property
     def n_ticks(self) -> int:
@@ -223,6 +234,7 @@ _TOP_KEYS = {
     "controller_to_actuator",
     "frame_format",
     "realtime",
+    "failsafe",
 }
 _CHANNEL_KEYS = {
     "delay_bound_s",
@@ -397,6 +409,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, default_name: str = "scenario") 
     frame_format: FrameFormat = _choice("frame_format", d.get("frame_format", "classic"),
                                         FrameFormat)
     limits = _limits(d.get("realtime", {}))
+    failsafe = _failsafe(d.get("failsafe", {}))
     sc = _channel("sensor_to_controller", d.get("sensor_to_controller", {}), T)
     ca = _channel("controller_to_actuator", d.get("controller_to_actuator", {}), T)
     if mode is Mode.REALTIME and ca.model.delay_bound_samples < 1:
@@ -421,6 +434,7 @@ def scenario_from_dict(d: Mapping[str, Any], *, default_name: str = "scenario") 
         controller_to_actuator=ca,
         frame_format=frame_format,
         realtime=limits,
+        failsafe=failsafe,
     )
 
 
@@ -441,6 +455,46 @@ def _limits(value: object) -> RealtimeLimits:
     if deviation < 0:
         raise ScenarioError(f"realtime.relative_deviation: must be >= 0, got {deviation}")
     return RealtimeLimits(fraction, lateness, deviation)
+
+
+#: The ``[failsafe]`` table's limits, in sample periods (FailSafeLimits' fields).
+_FAILSAFE_LIMITS = ("watchdog_periods", "ramp_periods", "recovery_commands", "sensor_hold_limit")
+
+
+def _failsafe(value: object) -> FailSafeLimits | None:
+    """The ``[failsafe]`` table: FailSafeLimits (defaults when absent), None if disabled.
+
+    Parameters
+    ----------
+    value : object
+        The table as parsed (``{}`` when the scenario has none).
+
+    Returns
+    -------
+    FailSafeLimits or None
+        None when ``enabled = false``; the limits are checked even then (a typo in a
+        disabled table is still refused).
+
+    Raises
+    ------
+    ScenarioError
+        Not a table, an unknown key, ``enabled`` not a boolean, or a limit not a whole
+        number in [1, MAX_TICKS] periods.
+    """
+    d = _table("failsafe", value)
+    _check_keys("failsafe", d, {"enabled", *_FAILSAFE_LIMITS})
+    enabled = d.get("enabled", True)
+    if not isinstance(enabled, bool):
+        raise ScenarioError(f"failsafe.enabled: must be true or false, got {enabled!r}")
+    default = FailSafeLimits()
+    given: dict[str, int] = {}
+    for key in _FAILSAFE_LIMITS:
+        v = d.get(key, getattr(default, key))
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_TICKS:
+            raise ScenarioError(f"failsafe.{key}: must be a whole number of periods in "
+                                f"[1, {MAX_TICKS}], got {v!r}")
+        given[key] = v
+    return FailSafeLimits(**given) if enabled else None
 
 
 def scenario_from_toml(text: str, *, default_name: str = "scenario") -> Scenario:

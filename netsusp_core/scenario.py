@@ -186,6 +186,7 @@ class Scenario:
             sensor_to_controller=self.sensor_to_controller.model,
             controller_to_actuator=self.controller_to_actuator.model,
             n_ticks=self.n_ticks,
+            failsafe=self.failsafe,
         )
 
     def design(self, system: NetworkedSystem | None = None) -> Design:

@@ -29,6 +29,7 @@ from netsusp_core.protocol import (
     Codec,
     DecodeResult,
     EncodableRecord,
+    FailSafeReason,
     NodeId,
     NodeState,
     NodeStatus,
@@ -142,6 +143,8 @@ class Node:
         self.n_ticks = scenario.n_ticks
         self.tick = 0
         self.state = NodeState.STARTING
+        #: Why the node is FAIL_SAFE or DEGRADED (NODE_STATUS's FAILSAFE_REASON).
+        self.reason = FailSafeReason.NONE
         self.bus_errors = 0
         self._last_status = -float("inf")
         self._stop = False
@@ -238,7 +241,7 @@ class Node:
             self._last_status = self.clock.now()
             rejected = sum(self.codec.rejected.values())
             status = NodeStatus(self.node_id, self.state, self.tick, rejected,
-                                self.clock.misses, self.bus_errors)
+                                self.clock.misses, self.bus_errors, self.reason)
             for bus in self.buses:  # every bus the node is on (the gateway: both)
                 self.send([status], bus)
 

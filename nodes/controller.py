@@ -23,6 +23,7 @@ from netsusp_core.loop import ControllerStage, LoopRoad, RoadInformation
 from netsusp_core.protocol import (
     ActuatorCommand,
     DecodeResult,
+    FailSafeReason,
     FaultChannel,
     FaultStats,
     Identity,
@@ -47,6 +48,8 @@ class ControllerReport(NodeReport):
     buffer1: BufferReport
     #: Realtime: the tick of the first SYNC it heard (> 0: it rejoined a running loop).
     joined_at_tick: int | None = None
+    #: Ticks it sent COMMAND_VALID 0 (buffer 1 held beyond its limit).
+    silent_ticks: int = 0
 
 
 class ControllerNode(Node):
@@ -59,7 +62,7 @@ class ControllerNode(Node):
         system = sc.system()
         law = sc.design(system).law
         road = LoopRoad(system, road_phases(system.exo, [sc.seed]), 1, law, self.n_ticks)
-        self.stage = ControllerStage(system, law, road, sc.road_information)
+        self.stage = ControllerStage(system, law, road, sc.road_information, sc.failsafe)
         self.samples = self.codec.messages(SensorSample, Identity.RX)  # what the network delivers
         self.assembler = self.codec.assembler(SensorSample, max_pending=system.m_sc + 4)
         self.barriers = 0  # FAULT_STATS(sensor->controller) frames seen
@@ -67,6 +70,8 @@ class ControllerNode(Node):
         self.last_sync: float | None = None  # arrival of the SYNC of the last tick run [s]
         self.next_tick = 0
         self.joined_at: int | None = None  # realtime: the tick it started at
+        self.informed = False  # a fresh sample since it joined (or it joined at tick 0)
+        self.silent = 0  # commands sent with COMMAND_VALID 0
     def reads(self) -> tuple[str, ...]:
         return (*self.codec.messages(SensorSample, Identity.RX), *self.listens)
 
@@ -96,8 +101,15 @@ class ControllerNode(Node):
         self.last_sync = self.sync_at.pop(k, self.last_sync)
         step = self.stage.step(k)
         self.missed(k, self.stage.system.m_sc, step.fresh[0], *self.samples)
-        self.send([ActuatorCommand(k, float(step.u[0]))])
-        self.tick, self.next_tick, self.state = k, k + 1, NodeState.RUNNING
+        # rejoined mid-run: no command until a sample has arrived (buffer 1 starts empty)
+        self.informed |= bool(step.fresh[0]) or not self.joined_at
+        # not valid: buffer 1 held beyond the sensor-hold limit, or nothing known yet
+        valid = bool(step.valid[0]) and self.informed
+        self.silent += not valid
+        self.send([ActuatorCommand(k, float(step.u[0]), valid)])
+        self.tick, self.next_tick = k, k + 1
+        self.state = NodeState.RUNNING if valid else NodeState.DEGRADED
+        self.reason = FailSafeReason.NONE if valid else FailSafeReason.SENSOR_HOLD
         return True
 
     @property
@@ -117,7 +129,8 @@ class ControllerNode(Node):
             **self.common_report(), controller=self.stage.controller.law.name,
             road_information=self.stage.road_information,
             buffer1=BufferReport.of(self.stage.buffer, self.next_tick - (self.joined_at or 0)),
-            joined_at_tick=self.joined_at)
+            joined_at_tick=self.joined_at,
+            silent_ticks=self.silent)
 
 
 def main(argv: list[str] | None = None) -> int:

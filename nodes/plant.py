@@ -18,11 +18,13 @@ import can
 import numpy as np
 
 from netsusp_core.errors import EncodeError, NetsuspError
+from netsusp_core.failsafe import ActuatorMode
 from netsusp_core.loop import LoopRoad, PlantStage
 from netsusp_core.metrics import RunMetrics, run_metrics
 from netsusp_core.protocol import (
     ActuatorCommand,
     DecodeResult,
+    FailSafeReason,
     FaultChannel,
     FaultStats,
     Identity,
@@ -40,6 +42,10 @@ from .cli import node_main
 from .clocks import Histogram, Latency
 
 PEERS = {NodeId.SENSOR, NodeId.CONTROLLER, NodeId.INJECTOR}
+#: NODE_STATUS state and reason of the actuator per watchdog mode.
+_STATUS_OF = {ActuatorMode.NORMAL: (NodeState.RUNNING, FailSafeReason.NONE),
+              ActuatorMode.FAIL_SAFE: (NodeState.FAIL_SAFE, FailSafeReason.NO_COMMAND),
+              ActuatorMode.RECOVERING: (NodeState.DEGRADED, FailSafeReason.RECOVERING)}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -52,6 +58,11 @@ class PlantReport(NodeReport):
     truth_to_command_ms: dict[str, float]
     truth_to_command_histogram: Histogram
     tick_loop_s: float
+    #: The actuator's watchdog: times it went fail-safe, ticks not NORMAL, commands
+    #: marked not valid (COMMAND_VALID 0) that were not used.
+    failsafe_episodes: int = 0
+    failsafe_ticks: int = 0
+    invalid_commands: int = 0
 
 
 class PlantNode(Node):
@@ -63,11 +74,14 @@ class PlantNode(Node):
         super().__init__(*args, **kwargs)
         self.system = system = self.scenario.system()
         phases = road_phases(system.exo, [self.scenario.seed])
-        self.stage = PlantStage(system, LoopRoad(system, phases, ticks=self.n_ticks))
+        self.stage = PlantStage(system, LoopRoad(system, phases, ticks=self.n_ticks),
+                                failsafe=self.scenario.failsafe)
         N, self.T = self.n_ticks, self.scenario.sample_period_s
         self.truth = np.zeros((N, 5))  # x(k) [m, m, m/s, m/s], v(k) [m/s]
         self.y, self.u = np.zeros((N, 3)), np.zeros(N)  # y_c(k), u_bar(k) [N]
         self.fresh = np.zeros(N, dtype=bool)
+        self.mode = np.zeros(N, dtype=np.int64)  # ActuatorMode per tick
+        self.invalid_commands = 0
         self.peers: set[NodeId] = set()
         self.barriers = 0  # FAULT_STATS(controller->actuator) frames seen
         self.published = -1  # last tick whose SYNC/PLANT_TRUTH went out
@@ -79,8 +93,11 @@ class PlantNode(Node):
 
     def on_record(self, record: Record, result: DecodeResult, msg: can.Message) -> None:
         if isinstance(record, ActuatorCommand) and result.identity is Identity.RX:
-            self.stage.buffer.receive(record.stamp, record.force)
             self.latency.answered(record.stamp, self.clock.arrival(msg.timestamp))
+            if record.valid:  # COMMAND_VALID 0: the controller is not commanding
+                self.stage.buffer.receive(record.stamp, record.force)
+            else:
+                self.invalid_commands += 1
         elif isinstance(record, FaultStats):
             self.barriers += record.channel is FaultChannel.CONTROLLER_TO_ACTUATOR
         elif isinstance(record, NodeStatus):
@@ -99,6 +116,8 @@ class PlantNode(Node):
             step = self.stage.step(k)
             self.missed(k, self.system.m_ca, step.fresh[0], "ACTUATOR_CMD_RX")
             self.y[k], self.u[k], self.fresh[k] = step.y[:, 0], step.u_applied[0], step.fresh[0]
+            self.mode[k] = mode = ActuatorMode(int(step.mode[0]))
+            self.state, self.reason = _STATUS_OF[mode]
             self.tick = self.applied = k + 1
             ran = True
             if self.done:  # NODE_STATUS tick N: "the plant has finished"
@@ -135,7 +154,8 @@ class PlantNode(Node):
         n, names = self.applied, ("sma_m_s2", "sd_m", "td_m", "x1_m", "x2_m", "x3_m_s", "x4_m_s",
                                   "road_velocity_m_s")
         return {**dict(zip(names, np.hstack([self.y[:n], self.truth[:n]]).T, strict=True)),
-                "u_applied_n": self.u[:n], "ca_fresh": self.fresh[:n]}
+                "u_applied_n": self.u[:n], "ca_fresh": self.fresh[:n],
+                "actuator_mode": self.mode[:n]}
 
     def report(self) -> PlantReport:
         n = self.applied
@@ -145,7 +165,10 @@ class PlantNode(Node):
             buffer2=BufferReport.of(self.stage.buffer, n),
             truth_to_command_ms=self.latency.summary(),
             truth_to_command_histogram=self.latency.histogram(),
-            tick_loop_s=self.tick_loop_s)
+            tick_loop_s=self.tick_loop_s,
+            failsafe_episodes=0 if (dog := self.stage.watchdog) is None else int(dog.episodes[0]),
+            failsafe_ticks=0 if dog is None else int(dog.fail_safe_ticks[0]),
+            invalid_commands=self.invalid_commands)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -243,6 +243,13 @@ def table(result: RunResult) -> str:
                  " the receiving nodes' buffers)")
     lines.append("frames per tick: " + ", ".join(f"{ch} {n:.2f}" for ch, n in
                                                  result.frames_per_tick.items()))
+    p = result.plant
+    if p.failsafe_episodes or p.invalid_commands:
+        lines.append(f"fail-safe: {p.failsafe_episodes} episode(s), {p.failsafe_ticks} ticks "
+                     f"not NORMAL, {p.invalid_commands} commands marked not valid")
+    for r in result.restarts:
+        lines.append(f"restarted {r['node']} at plant tick {r['plant_tick']} ({r['why']}): "
+                     "the offline prediction knows no restart")
     cpu = [(n, None if r is None else r.timing.cpu_per_tick_median_us) for n, r in (
         ("plant", result.plant), ("sensor", result.sensor),
         ("controller", result.controller_node), ("injector", result.injector))]

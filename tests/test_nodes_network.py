@@ -60,6 +60,13 @@ def test_lockstep_run_equals_offline(source: str) -> None:
         c = channels[ch]
         assert tx == c["seen"] == scenario.n_ticks * len(names)
         assert rx == tx - c["dropped"] + c["duplicated"] == c["forwarded"]
+    if source == "outage_14":  # 14 samples lost: the fail-safe engages, on the bus as offline
+        plant, ctrl, ref = (run.reports["plant"], run.reports["controller"],  # type: ignore[attr-defined]
+                            offline_prediction(scenario))
+        assert ctrl.silent_ticks > 0 and plant.invalid_commands > 0
+        assert plant.failsafe_episodes == 1 and plant.failsafe_ticks > 0
+        np.testing.assert_array_equal(run.nodes["plant"].mode, ref.actuator_mode[0])  # type: ignore[attr-defined]
+        assert plant.failsafe_ticks == np.count_nonzero(ref.actuator_mode[0])
     if source in ("faults", "fd_faults"):  # every fault happened at least once
         for key in ("dropped", "delayed", "late", "corrupted", "duplicated"):
             assert channels["sensor_to_controller"][key] > 0, key

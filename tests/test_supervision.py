@@ -210,3 +210,27 @@ def test_the_nodes_die_with_a_killed_launcher(tmp_path: Path) -> None:
         time.sleep(0.2)
     assert not _node_pids(run)
     assert len(_whole_lines(run / "bus.log")) > 1000  # flushed as it went
+
+
+def test_a_killed_controller_is_restarted_and_rejoins_while_the_actuator_is_fail_safe(
+        tmp_path: Path) -> None:
+    scenario = ROOT / "tests" / "data" / "scenarios_valid" / "realtime_restart.toml"
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "netsusp_nodes.launch", "--scenario", str(scenario),
+         "--transport", "udp", "--results", str(tmp_path), "--run-id", "run", "--restart"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    run = tmp_path / "run"
+    _wait_for_ticks(run, launcher, frames=100 * 15)  # ~100 ticks of 15 frames: 10 s in
+    (pid,) = [p for p in _node_pids(run)
+              if b"netsusp_nodes.controller" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    os.kill(pid, signal.SIGKILL)
+    out, err = launcher.communicate(timeout=120)
+    assert launcher.returncode in (0, 4), err + out[-2000:]  # 4: the restart cost time
+    assert "restarting controller" in out and "restarted controller at plant tick" in out
+    (restart,) = json.loads((run / "launch.json").read_text())["restarts"]
+    assert restart["node"] == "controller" and "died of SIGKILL" in restart["why"]
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["interrupted"] is False
+    assert metrics["controller_node"]["joined_at_tick"] > 0  # it rejoined a running loop
+    assert metrics["controller_node"]["silent_ticks"] > 0  # no command before a sample
+    assert metrics["plant"]["failsafe_episodes"] >= 1  # the actuator went passive meanwhile

@@ -41,7 +41,7 @@ from netsusp_core.protocol import (
     unwrap_stamp,
 )
 
-__all__ = ["read", "frames_per_tick", "message_latencies"]
+__all__ = ["read", "frames_per_tick", "message_latencies", "missing_frames"]
 
 
 def read(path: Path) -> list[can.Message]:
@@ -106,3 +106,29 @@ def message_latencies(frames: list[can.Message], codec: Codec,
         if release is not None:
             out[name].append(t - release)
     return {name: _stats(v) for name, v in sorted(out.items()) if v}
+
+
+def missing_frames(frames: list[can.Message], codec: Codec) -> dict[str, int]:
+    """Per DBC message sent by its originator once a tick (SYNC, PLANT_TRUTH*, every
+    ``*_TX``): the ticks between its first and last frame in the log that have no frame.
+
+    Those frames were on the bus (nothing between the sender and the recorder drops
+    them: the fault injector acts on the ``*_RX`` copies only), so a gap is a frame the
+    recorder lost -- its socket's receive queue overflowed under load.  A complete log
+    gives an empty dict.
+    """
+    seen: dict[str, set[int]] = defaultdict(set)
+    last_sync = 0
+    for f in frames:
+        result = codec.decode(f, check=False)
+        rec, name = result.record, result.message
+        if rec is None or name is None:
+            continue
+        if isinstance(rec, SyncRecord):
+            last_sync = rec.tick
+            seen[name].add(rec.tick)
+        elif isinstance(rec, SamplePart | ActuatorCommand) and (
+                result.identity is not Identity.RX):
+            seen[name].add(unwrap_stamp(rec.stamp, last_sync))
+    gaps = {n: max(s) - min(s) + 1 - len(s) for n, s in seen.items()}
+    return {n: g for n, g in sorted(gaps.items()) if g > 0}

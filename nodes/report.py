@@ -107,6 +107,9 @@ class RunResult:
     ticks_done: int = 0
     #: Nodes the launcher restarted (realtime --restart): node, why, plant tick, epoch.
     restarts: tuple[dict[str, Any], ...] = ()
+    #: Frames that were on the bus and are missing from bus.log (the recorder fell
+    #: behind), per message (buslog.missing_frames); empty when the log is whole.
+    bus_log_missing: dict[str, int] = dataclasses.field(default_factory=dict)
 
     @property
     def max_relative_difference(self) -> float:
@@ -178,7 +181,8 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
         _read(run_dir, "injector", InjectorReport, required=False),
         buslog.frames_per_tick(frames, plant.ticks), latency,
         verdict(scenario, plant, controller, rel["j"]) if realtime else None,
-        interrupted, done, tuple(launch.get("restarts", ())))
+        interrupted, done, tuple(launch.get("restarts", ())),
+        buslog.missing_frames(frames, Codec(scenario.dbc_path)))
     return result, prediction
 
 
@@ -243,6 +247,10 @@ def table(result: RunResult) -> str:
                  " the receiving nodes' buffers)")
     lines.append("frames per tick: " + ", ".join(f"{ch} {n:.2f}" for ch, n in
                                                  result.frames_per_tick.items()))
+    if result.bus_log_missing:
+        lines.append(f"bus.log misses {sum(result.bus_log_missing.values())} frames that were on "
+                     "the bus (the recorder fell behind): " + ", ".join(
+                         f"{n} {c}" for n, c in result.bus_log_missing.items()))
     p = result.plant
     if p.failsafe_episodes or p.invalid_commands:
         lines.append(f"fail-safe: {p.failsafe_episodes} episode(s), {p.failsafe_ticks} ticks "

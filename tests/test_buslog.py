@@ -51,3 +51,13 @@ def test_a_late_first_sync_does_not_make_later_frames_early() -> None:
     assert lat["SYNC"]["max_ms"] == pytest.approx(5.0 - 0.2, abs=1e-6)
     assert lat["SYNC"]["median_ms"] == pytest.approx((5.0 - 0.2) / 2, abs=1e-6)  # and 0
     assert lat["PLANT_TRUTH_A"]["max_ms"] == pytest.approx(0.1, abs=1e-6)
+
+
+def test_a_complete_log_misses_nothing_and_a_lost_frame_is_counted() -> None:
+    frames, codec = buslog.read(LOG), Codec()
+    assert buslog.missing_frames(frames, codec) == {}
+    # SYNC(0) and SYNC(2) recorded, SYNC(1) not: one frame the recorder lost
+    sync2 = codec.encode(SyncRecord(2, 10_000))[0]
+    gap = [f for f in frames if codec.decode(f, check=False).message != "SYNC"
+           or codec.decode(f, check=False).record.tick == 0] + [sync2]  # SYNC 0, 2: 1 lost
+    assert buslog.missing_frames(gap, codec) == {"SYNC": 1}

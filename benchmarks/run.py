@@ -221,6 +221,10 @@ def main(argv: list[str] | None = None) -> int:
     for title, rows, note in sections:
         lines += ["", f"## {title}", "", note, ""] + _table(rows, _fmt)
     text = "\n".join(lines) + "\n"
+    old = Path(args.out).read_text(encoding="utf-8") if Path(args.out).exists() else ""
+    if "<!-- soak -->" in old:  # benchmarks/soak.py's section (70 minutes): kept
+        block = old[old.index("<!-- soak -->"):old.index("<!-- /soak -->") + 14]
+        text += "\n" + block + "\n"
     Path(args.out).write_text(text, encoding="utf-8")
     sys.stdout.write(text)
     return 0

@@ -77,10 +77,12 @@ class PlantNode(Node):
         self.stage = PlantStage(system, LoopRoad(system, phases, ticks=self.n_ticks),
                                 failsafe=self.scenario.failsafe)
         N, self.T = self.n_ticks, self.scenario.sample_period_s
-        self.truth = np.zeros((N, 5))  # x(k) [m, m, m/s, m/s], v(k) [m/s]
-        self.y, self.u = np.zeros((N, 3)), np.zeros(N)  # y_c(k), u_bar(k) [N]
-        self.fresh = np.zeros(N, dtype=bool)
-        self.mode = np.zeros(N, dtype=np.int64)  # ActuatorMode per tick
+        # written, not just allocated: the run's memory is committed (and a run too long
+        # for it fails) at the start, and resident memory stays flat while it runs
+        self.truth = np.full((N, 5), 0.0)  # x(k) [m, m, m/s, m/s], v(k) [m/s]
+        self.y, self.u = np.full((N, 3), 0.0), np.full(N, 0.0)  # y_c(k), u_bar(k) [N]
+        self.fresh = np.full(N, False)
+        self.mode = np.full(N, 0, dtype=np.int64)  # ActuatorMode per tick
         self.invalid_commands = 0
         self.peers: set[NodeId] = set()
         self.barriers = 0  # FAULT_STATS(controller->actuator) frames seen

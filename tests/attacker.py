@@ -1,0 +1,173 @@
+"""A foreign process on the bus beside a run: the attacks of docs/security.md.
+
+    python tests/attacker.py KIND --channel vcan0 [--interface socketcan] [--fd]
+                             [--replay LOG] [--seconds S] [--out STATS.json]
+
+KIND is one of
+
+* ``random``   random frames: any 11-bit ID, length and payload, classic and (``--fd``) FD
+* ``no_key``   ACTUATOR_CMD (+2000 N) and SENSOR_SAMPLE/STATE on *_TX and *_RX with a
+               correct E2E CRC and counter (the project's own codec) but no key, one set
+               after every SYNC it hears, stamped with that SYNC's tick
+* ``replay``   the frames of a candump -L log of an earlier run, byte for byte, each sent
+               once the live run's SYNC has reached the tick it was recorded at
+* ``bitflip``  genuine frames it hears, sent again with one or two bits flipped
+* ``control``  forged SYNC (ticks ahead), NODE_STATUS_PLANT "finished", FAULT_STATS
+               barriers of both channels, heartbeats of every node
+* ``flood0``   ID 0x000 as fast as it can, for ``--seconds`` from ``--after`` on
+* ``flood_rx`` the same on ACTUATOR_CMD_RX's ID, a frame the plant reads
+
+It uses python-can and the project's codec exactly as any process on the bus could; it
+has no key.  It writes what it sent (frames per kind) to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from netsusp_core.protocol import (  # noqa: E402
+    ActuatorCommand,
+    Codec,
+    FaultChannel,
+    FaultStats,
+    Identity,
+    NodeId,
+    NodeState,
+    NodeStatus,
+    SensorSample,
+    SyncRecord,
+    default_dbc_path,
+)
+
+
+def _send(bus: can.BusABC, frame: can.Message, sent: dict[str, int], kind: str) -> None:
+    try:
+        bus.send(frame, timeout=0.2)
+        sent[kind] = sent.get(kind, 0) + 1
+    except can.CanError:
+        sent["send_errors"] = sent.get("send_errors", 0) + 1
+
+
+def _sync_ticks(bus: can.BusABC, codec: Codec, until: float):  # type: ignore[no-untyped-def]
+    """Yield (tick, frame) for every SYNC heard, and every other frame as (None, frame)."""
+    sync_id = codec.frame_id("SYNC")
+    while time.monotonic() < until:
+        msg = bus.recv(0.2)
+        if msg is None:
+            continue
+        if msg.arbitration_id == sync_id:
+            rec = codec.decode(msg, check=False).record
+            if isinstance(rec, SyncRecord):
+                yield rec.tick, msg
+                continue
+        yield None, msg
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("kind", choices=["random", "no_key", "replay", "bitflip", "control",
+                                     "flood0", "flood_rx"])
+    ap.add_argument("--interface", default="socketcan")
+    ap.add_argument("--channel", default="vcan0")
+    ap.add_argument("--bus-kwargs", default="{}", help="JSON")
+    ap.add_argument("--fd", action="store_true")
+    ap.add_argument("--replay", type=Path)
+    ap.add_argument("--seconds", type=float, default=600.0)
+    ap.add_argument("--after", type=float, default=0.0, help="flood: start after S seconds")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", type=Path)
+    a = ap.parse_args(argv)
+    codec = Codec(default_dbc_path("fd" if a.fd else "classic"))
+    rng = np.random.default_rng(a.seed)
+    sent: dict[str, int] = {}
+    bus = can.Bus(interface=a.interface, channel=a.channel, fd=a.fd, receive_own_messages=False,
+                  **json.loads(a.bus_kwargs))
+    end = time.monotonic() + a.seconds
+    try:
+        if a.kind == "random":
+            while time.monotonic() < end:
+                fd = a.fd and rng.random() < 0.5
+                n = int(rng.choice([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64]
+                                   if fd else range(9)))
+                frame = can.Message(arbitration_id=int(rng.integers(0, 0x800)),
+                                    is_extended_id=False, data=rng.bytes(n), is_fd=fd,
+                                    bitrate_switch=fd)
+                _send(bus, frame, sent, "random")
+                time.sleep(0.002)
+        elif a.kind in ("no_key", "bitflip", "control"):
+            for tick, msg in _sync_ticks(bus, codec, end):
+                if a.kind == "bitflip" and tick is None:
+                    data = bytearray(msg.data)
+                    if not data:
+                        continue
+                    for _ in range(int(rng.integers(1, 3))):
+                        bit = int(rng.integers(0, 8 * len(data)))
+                        data[bit // 8] ^= 1 << (bit % 8)
+                    _send(bus, can.Message(arbitration_id=msg.arbitration_id, data=data,
+                                           is_extended_id=False, is_fd=msg.is_fd,
+                                           bitrate_switch=msg.bitrate_switch), sent, "bitflip")
+                elif a.kind == "no_key" and tick is not None:
+                    stamp = tick % 65536
+                    for identity in (Identity.TX, Identity.RX):
+                        for rec in (ActuatorCommand(stamp, 2000.0),
+                                    SensorSample(stamp, (0.05, 0.05, 1.0, 1.0), 0.5)):
+                            for frame in codec.encode(rec, identity=identity):
+                                _send(bus, frame, sent, "no_key")
+                elif a.kind == "control" and tick is not None:
+                    forged = [SyncRecord(tick + 50, 100_000),
+                              NodeStatus(NodeId.PLANT, NodeState.RUNNING, 65535),
+                              FaultStats(FaultChannel.SENSOR_TO_CONTROLLER),
+                              FaultStats(FaultChannel.CONTROLLER_TO_ACTUATOR),
+                              *(NodeStatus(n, NodeState.RUNNING, tick) for n in NodeId)]
+                    for rec in forged:
+                        for frame in codec.encode(rec):
+                            _send(bus, frame, sent, "control")
+        elif a.kind == "replay":
+            assert a.replay is not None, "--replay LOG"
+            with can.LogReader(str(a.replay)) as reader:
+                recorded = [m for m in reader if m.channel in (None, a.channel, "vcan0")]
+            # the recorded frames grouped by the SYNC tick they followed
+            by_tick: dict[int, list[can.Message]] = {}
+            current = -1
+            for m in recorded:
+                rec = codec.decode(m, check=False).record
+                if isinstance(rec, SyncRecord):
+                    current = rec.tick
+                by_tick.setdefault(current, []).append(m)
+            for tick, _ in _sync_ticks(bus, codec, end):
+                for m in by_tick.pop(tick, []) if tick is not None else []:
+                    _send(bus, can.Message(arbitration_id=m.arbitration_id, data=m.data,
+                                           is_extended_id=False, is_fd=m.is_fd,
+                                           bitrate_switch=m.bitrate_switch), sent, "replay")
+                if not by_tick:
+                    break
+        else:  # floods
+            time.sleep(a.after)
+            fid = 0 if a.kind == "flood0" else codec.frame_id("ACTUATOR_CMD_RX")
+            stop = time.monotonic() + a.seconds
+            size = 64 if a.fd else 8
+            frame = can.Message(arbitration_id=fid, is_extended_id=False, data=bytes(size),
+                                is_fd=a.fd, bitrate_switch=a.fd)
+            while time.monotonic() < stop:
+                _send(bus, frame, sent, a.kind)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.shutdown()
+        if a.out:
+            a.out.write_text(json.dumps(sent))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

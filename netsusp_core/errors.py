@@ -18,6 +18,7 @@ __all__ = [
     "ProtocolError",
     "EncodeError",
     "DecodeError",
+    "SecurityError",
     "BusError",
     "BusTimeoutError",
 ]
@@ -53,6 +54,11 @@ class DecodeError(ProtocolError):
     def __init__(self, reason: Enum, detail: str) -> None:
         super().__init__(f"{reason.value}: {detail}")
         self.reason = reason
+
+
+class SecurityError(ProtocolError):
+    """A key file, key ring or authentication setting is unusable (names the file, key or
+    message and the limit).  A :class:`ProtocolError`, so also a ``ValueError``."""
 
 
 class BusError(NetsuspError, OSError):

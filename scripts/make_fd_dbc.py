@@ -11,7 +11,12 @@ takes every message from it and changes only the framing:
   SENSOR_STATE_A + SENSOR_STATE_B + ROAD -> SENSOR_SAMPLE (TX and RX, the IDs and
   E2E data IDs of SENSOR_STATE_A), PLANT_TRUTH_A + _B + _C -> PLANT_TRUTH (the ID and
   data ID of PLANT_TRUTH_A).  The value signals keep their scaling and ranges, so a
-  sample decodes to the same numbers in either format.
+  sample decodes to the same numbers in either format;
+* every message gains the SecOC trailer, 8 bytes at its end (8 -> 16, 16 -> 24 bytes):
+  SECOC_FRESHNESS (boot 4 bits | counter 28 bits) and SECOC_MAC (AES-CMAC truncated to
+  32 bits), both big-endian as SecOC serialises them, with ``SecOCProfile`` CMAC32 and
+  ``SecOCDataId`` = the CAN ID of the message's TX identity (TX and RX share it, like
+  E2EDataId; docs/security.md).
 
 ``--check`` exits 1 if the file on disk differs from what this script writes
 (``tests/test_protocol_dbc.py`` runs it).
@@ -27,6 +32,7 @@ from typing import Any
 import cantools
 from cantools.database.can import Message, Signal
 from cantools.database.can.formats.dbc import DbcAttribute, DbcAttributeDefinition
+from cantools.database.can.formats.dbc import DbcSpecifics
 
 ROOT = Path(__file__).resolve().parent.parent
 CLASSIC = ROOT / "dbc" / "netsusp.dbc"
@@ -37,6 +43,22 @@ MERGES = (
     ("PLANT_TRUTH", ("PLANT_TRUTH_A", "PLANT_TRUTH_B", "PLANT_TRUTH_C")),
 )
 HEADER = ("E2E_CRC", "E2E_COUNTER", "STAMP")
+TRAILER_BYTES = 8
+SECOC_PROFILE = DbcAttributeDefinition("SecOCProfile", default_value="NONE", kind="BO_",
+                                       type_name="ENUM", choices=["NONE", "CMAC32"])
+SECOC_DATA_ID = DbcAttributeDefinition("SecOCDataId", default_value=0, kind="BO_",
+                                       type_name="INT", minimum=0, maximum=65535)
+FRESHNESS_COMMENT = ("SecOC freshness value, its low 32 bits: boot counter (bits 31..28, "
+                     "0..15: the sender's restarts within the run) | message counter (bits "
+                     "27..0, +1 per frame the sender authenticates under this SecOCDataId). "
+                     "The full value the MAC covers is trip (32 bits, from the key file, not "
+                     "sent) | these 32 bits. Big-endian, as SecOC serialises it; not covered by "
+                     "the E2E CRC. Integer, exact.")
+MAC_COMMENT = ("SecOC authenticator: the first 32 bits of AES-CMAC (RFC 4493, the sender's "
+               "128-bit key) over SecOCDataId (2 bytes, big-endian) || the authentic PDU (the "
+               "bytes before this trailer, E2E-protected) || the full 64-bit freshness value. "
+               "Big-endian: the wire bytes are the CMAC's first four in order. docs/security.md. "
+               "Integer, exact.")
 
 
 def _merged(db: Any, name: str, parts: tuple[str, ...], suffix: str) -> Message:
@@ -44,6 +66,8 @@ def _merged(db: Any, name: str, parts: tuple[str, ...], suffix: str) -> Message:
     signals: list[Signal] = [copy.deepcopy(first.get_signal_by_name(s)) for s in HEADER]
     crc = signals[0]
     crc.comment = (crc.comment or "").replace("payload bytes 1..7", "payload bytes 1..15")
+    crc.comment = crc.comment.replace("payload bytes 1..15.", "payload bytes 1..15 (the "
+                                      "authentic PDU, not the SecOC trailer).")
     start = 28  # after CRC (8), counter (4), stamp (16): the classic frames' payload start
     for part in parts:
         for sig in db.get_message_by_name(part + suffix).signals:
@@ -56,13 +80,40 @@ def _merged(db: Any, name: str, parts: tuple[str, ...], suffix: str) -> Message:
     length = 16
     assert start <= 8 * length, f"{name}: {start} bits do not fit {length} bytes"
     what = "sensor packet" if name.startswith("SENSOR") else "plant's sensor signals"
-    comment = (f"CAN FD: the {what} k in one 16-byte frame (x1, x2, x3, x4, v; bits "
+    comment = (f"CAN FD: the {what} k in one frame, in its first 16 bytes (x1, x2, x3, x4, v; bits "
                f"{start}..127 reserved, 0), the signals of {' + '.join(p + suffix for p in parts)}"
                " in netsusp.dbc with the same scaling. " + (first.comment or "").split(". ", 1)[-1])
     msg = Message(frame_id=first.frame_id, name=name + suffix, length=length, signals=signals,
                   comment=comment, senders=list(first.senders), is_fd=True,
                   dbc_specifics=copy.deepcopy(first.dbc), strict=True)
     return msg
+
+
+def _authenticated(msg: Message, data_id: int) -> Message:
+    """``msg`` with the SecOC trailer after its last byte and the SecOC attributes."""
+    pdu = msg.length
+    receivers = sorted({r for s in msg.signals for r in (s.receivers or [])})
+    trailer = [Signal(name, start=8 * (pdu + 4 * i) + 7, length=32, byte_order="big_endian",
+                      is_signed=False, minimum=0, maximum=2**32 - 1, unit="", comment=comment,
+                      receivers=list(receivers))
+               for i, (name, comment) in enumerate((("SECOC_FRESHNESS", FRESHNESS_COMMENT),
+                                                    ("SECOC_MAC", MAC_COMMENT)))]
+    specifics = copy.deepcopy(msg.dbc) if msg.dbc is not None else DbcSpecifics()
+    specifics.attributes["SecOCProfile"] = DbcAttribute(1, SECOC_PROFILE)  # CMAC32
+    specifics.attributes["SecOCDataId"] = DbcAttribute(data_id, SECOC_DATA_ID)
+    for sig in msg.signals:  # the E2E CRC covers the authentic PDU only
+        if sig.name == "E2E_CRC" and sig.comment:
+            sig.comment = sig.comment.replace(f"payload bytes 1..{pdu - 1}.",
+                                              f"payload bytes 1..{pdu - 1} (the authentic "
+                                              "PDU, not the SecOC trailer).")
+    comment = (f"{msg.comment or ''} SecOC (CAN FD): bytes {pdu}..{pdu + TRAILER_BYTES - 1} "
+               "are SECOC_FRESHNESS and SECOC_MAC, AES-CMAC/32 by the "
+               f"{'logical sender (the TX identity' + chr(39) + 's transmitter)' if msg.name.endswith('_RX') else 'sender'}"
+               f", SecOCDataId 0x{data_id:03X}.").strip()
+    return Message(frame_id=msg.frame_id, name=msg.name, length=pdu + TRAILER_BYTES,
+                   signals=[*msg.signals, *trailer], comment=comment, senders=list(msg.senders),
+                   is_fd=True, cycle_time=msg.cycle_time, dbc_specifics=specifics,
+                   strict=True)
 
 
 def build() -> str:
@@ -80,7 +131,12 @@ def build() -> str:
         fd = copy.deepcopy(msg)
         fd.is_fd = True
         messages.append(fd)
+    by_name = {m.name: m for m in messages}
+    messages = [_authenticated(m, by_name.get(m.name[:-3] + "_TX", m).frame_id
+                               if m.name.endswith("_RX") else m.frame_id) for m in messages]
     specifics = copy.deepcopy(db.dbc)
+    for definition in (SECOC_PROFILE, SECOC_DATA_ID):
+        specifics.attribute_definitions[definition.name] = definition
     bus_type = DbcAttributeDefinition("BusType", default_value="", kind=None,
                                       type_name="STRING")
     specifics.attribute_definitions["BusType"] = bus_type

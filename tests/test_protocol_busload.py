@@ -60,6 +60,8 @@ def test_classic_frame_bits_by_hand() -> None:
         (0, 33, 34),
         # n = 20: CRC-21, L = 182, S = 45; data 5 + 160 + 41 + 32 + 1 = 239 (total 272)
         (20, 33, 239),
+        # n = 24: CRC-21, L = 214, S = 53; data 5 + 192 + 49 + 32 + 1 = 279 (total 312)
+        (24, 33, 279),
         # n = 64: L = 534, S = 133; data 5 + 512 + 129 + 32 + 1 = 679 (total 712)
         (64, 33, 679),
     ],
@@ -93,6 +95,8 @@ def test_fd_frame_bits_without_stuffing() -> None:
         (16, True, True, 500_000, 2_000_000, 163.0),  # 66 + 194 x 0.5 = 66 + 97
         (8, True, True, 1_000_000, 4_000_000, 61.5),  # 33 x 1 + 114 x 0.25
         (16, True, True, 1_000_000, 4_000_000, 81.5),  # 33 + 194 x 0.25 = 33 + 48.5
+        (24, True, True, 500_000, 2_000_000, 205.5),  # 66 + 279 x 0.5 = 66 + 139.5
+        (24, True, True, 1_000_000, 4_000_000, 102.75),  # 33 + 279 x 0.25 = 33 + 69.75
         (8, True, False, 500_000, None, 294.0),  # FD without BRS: 147 bits x 2 us
     ],
 )
@@ -116,10 +120,11 @@ def test_frame_time_rejects_bad_rates() -> None:
 def test_message_frame_time_follows_the_dbc() -> None:
     classic, fd = load_spec(), load_spec(FD)
     assert message_frame_time_s(classic.message("SYNC"), 500_000) == pytest.approx(270 * US)
+    # CAN FD: 8 + 8 bytes (the SecOC trailer) and 16 + 8.
     assert message_frame_time_s(fd.message("SYNC"), 500_000, 2_000_000) == pytest.approx(
-        123 * US)
+        163 * US)
     assert message_frame_time_s(fd.message("SENSOR_SAMPLE_TX"), 500_000,
-                                2_000_000) == pytest.approx(163 * US)
+                                2_000_000) == pytest.approx(205.5 * US)
 
 
 # The lead's rule, written out per message: the segment of every node that sends or
@@ -184,20 +189,21 @@ def test_bus_load_classic_500k(period: float, bits_per_s: float, load: float) ->
 # Per-tick busy time [us] and load at T = 1 ms (cyclic: 42 frames/s x C):
 # classic 500k, C = 270: single 12 x 270 = 3240 -> 324 % + 42 x 270e-6 = 1.134 % -> 325.134 %
 #   gateway A 8 x 270 = 2160 -> 217.134 %, B 5 x 270 = 1350 -> 136.134 %
-# FD 500k/2M, C = 123 (8 bytes) / 163 (16): cyclic 42 x 123 us = 0.5166 %
-#   single 3 x 123 + 3 x 163 = 858 -> 86.3166 %
-#   gateway A SYNC, CMD_RX, SAMPLE_TX, TRUTH: 2 x 123 + 2 x 163 = 572 -> 57.7166 %
-#   gateway B SYNC, CMD_TX, SAMPLE_RX: 2 x 123 + 163 = 409 -> 41.4166 %
-# FD 1M/4M, C = 61.5 / 81.5: single 3 x 61.5 + 3 x 81.5 = 429 -> 42.9 % + 0.2583 %
+# FD (every frame with the 8-byte SecOC trailer) 500k/2M, C = 163 (SYNC, CMD, NODE_STATUS,
+# FAULT_STATS: 16 bytes) / 205.5 (SENSOR_SAMPLE, PLANT_TRUTH: 24): cyclic 42 x 163 us = 0.6846 %
+#   single 3 x 163 + 3 x 205.5 = 1105.5 -> 110.55 % + 0.6846 % = 111.2346 %
+#   gateway A SYNC, CMD_RX, SAMPLE_TX, TRUTH: 2 x 163 + 2 x 205.5 = 737 -> 74.3846 %
+#   gateway B SYNC, CMD_TX, SAMPLE_RX: 2 x 163 + 205.5 = 531.5 -> 53.8346 %
+# FD 1M/4M, C = 81.5 / 102.75: single 3 x 81.5 + 3 x 102.75 = 552.75 -> 55.275 % + 0.3423 %
 @pytest.mark.parametrize(
     ("dbc", "bitrate", "data", "topology", "expected"),
     [
         (None, 500_000, None, "single", {"CAN": (12, 3240, 3.25134)}),
         (None, 500_000, None, "gateway", {"A": (8, 2160, 2.17134), "B": (5, 1350, 1.36134)}),
-        (FD, 500_000, 2_000_000, "single", {"CAN": (6, 858, 0.863166)}),
-        (FD, 500_000, 2_000_000, "gateway", {"A": (4, 572, 0.577166),
-                                              "B": (3, 409, 0.414166)}),
-        (FD, 1_000_000, 4_000_000, "single", {"CAN": (6, 429, 0.431583)}),
+        (FD, 500_000, 2_000_000, "single", {"CAN": (6, 1105.5, 1.112346)}),
+        (FD, 500_000, 2_000_000, "gateway", {"A": (4, 737, 0.743846),
+                                              "B": (3, 531.5, 0.538346)}),
+        (FD, 1_000_000, 4_000_000, "single", {"CAN": (6, 552.75, 0.556173)}),
     ],
 )
 def test_topology_load_at_1khz_by_hand(dbc: Path | None, bitrate: int, data: int | None,
@@ -213,23 +219,31 @@ def test_topology_load_at_1khz_by_hand(dbc: Path | None, bitrate: int, data: int
         assert loads[bus].cyclic_frames_per_s == pytest.approx(42.0)
 
 
-def test_fd_single_bus_needs_more_than_1_ms_at_70_percent() -> None:
-    # 858 us / (0.7 - 0.005166) = 1.2348 ms; at 100 %: 858 / (1 - 0.005166) = 0.8625 ms
+def test_fd_1khz_at_500k_2m_fits_70_percent_on_neither_topology() -> None:
+    # One bus: 1105.5 us / (0.7 - 0.006846) = 1.5949 ms; at 100 %: / (1 - 0.006846) = 1.1131 ms
     load = topology_load(1e-3, 500_000, data_bitrate=2_000_000, dbc_path=FD)["CAN"]
     assert not load.fits
-    assert load.min_period_design_s == pytest.approx(858e-6 / (0.7 - 42 * 123e-6), rel=1e-9)
-    assert load.min_period_s == pytest.approx(858e-6 / (1 - 42 * 123e-6), rel=1e-9)
+    assert load.min_period_design_s == pytest.approx(1105.5e-6 / (0.7 - 42 * 163e-6), rel=1e-9)
+    assert load.min_period_s == pytest.approx(1105.5e-6 / (1 - 42 * 163e-6), rel=1e-9)
+    # Gateway: bus A 737 us a tick, 74.4 %: 70 % from 737 / (0.7 - 0.006846) = 1.0633 ms.
     gateway = topology_load(1e-3, 500_000, data_bitrate=2_000_000, topology="gateway",
                             dbc_path=FD)
-    assert all(b.fits for b in gateway.values())
+    assert not gateway["A"].fits and gateway["B"].fits
+    assert gateway["A"].min_period_design_s == pytest.approx(737e-6 / (0.7 - 42 * 163e-6),
+                                                             rel=1e-9)
+    # 1 M / 4 Mbit/s: A 2 x 81.5 + 2 x 102.75 = 368.5 us + 42 x 81.5 us/s: 37.19 %.
+    fast = topology_load(1e-3, 1_000_000, data_bitrate=4_000_000, topology="gateway",
+                         dbc_path=FD)
+    assert fast["A"].load == pytest.approx(0.3685 + 42 * 81.5e-6, rel=1e-9)
+    assert all(b.fits for b in fast.values())
 
 
 # Figures docs/protocol.md quotes in its text, each derived by hand above or here.
 DOC_FIGURES = (
-    "135 bits", "111 bits", "270 µs", "147 bits", "227 bits", "123 µs", "163 µs",
-    "61.5 µs", "81.5 µs", "4.37 %", "33.5 %", "325 %", "3.28 ms", "4.7 ms", "21 870",
-    "167 670", "1 625 670", "217 %", "136 %", "86.3 %", "57.7 %", "41.4 %", "43.2 %",
-    "1.23 ms",
+    "135 bits", "111 bits", "270 µs", "147 bits", "227 bits", "312 bits", "123 µs", "163 µs",
+    "205.5 µs", "61.5 µs", "81.5 µs", "102.75 µs", "4.37 %", "33.5 %", "325 %", "3.28 ms",
+    "4.7 ms", "21 870", "167 670", "1 625 670", "217 %", "136 %", "111 %", "74.4 %",
+    "53.8 %", "55.6 %", "37.2 %", "1.59 ms", "1.06 ms",
 )
 
 
@@ -246,8 +260,8 @@ def test_computed_figures_in_the_docs_match_the_code() -> None:
                                dbc_path=FD)
     single_fd = topology_load(1e-3, 500_000, data_bitrate=2_000_000, dbc_path=FD)["CAN"]
     gateway_1m = topology_load(1e-3, 1_000_000, topology="gateway")
-    for figure in (f"{gateway_fd['A'].min_period_design_s * 1e3:.3g} ms",  # 0.823 ms
-                   f"{single_fd.min_period_s * 1e3:.3g} ms",  # 0.862 ms
+    for figure in (f"{gateway_fd['A'].min_period_design_s * 1e3:.3g} ms",  # 1.06 ms
+                   f"{single_fd.min_period_s * 1e3:.3g} ms",  # 1.11 ms
                    f"{gateway_1m['A'].load * 100:.0f} %"):  # 109 %
         assert figure in text, figure
 

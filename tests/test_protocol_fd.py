@@ -43,14 +43,23 @@ def test_every_value_signal_keeps_its_classic_layout_but_the_start_bit() -> None
         parts = {"SENSOR_SAMPLE": ("SENSOR_STATE_A", "SENSOR_STATE_B", "ROAD"),
                  "PLANT_TRUTH": ("PLANT_TRUTH_A", "PLANT_TRUTH_B", "PLANT_TRUTH_C")}
         suffix = m.name[len(m.logical):]
+        pdu = m.length - 8  # the SecOC trailer: its own layout, below
+        assert [(s.name, s.start, s.length, s.byte_order) for s in m.signals
+                if s.name.startswith("SECOC_")] == [
+            ("SECOC_FRESHNESS", 8 * pdu + 7, 32, "big_endian"),
+            ("SECOC_MAC", 8 * (pdu + 4) + 7, 32, "big_endian")], m.name
         for sig in m.signals:
+            if sig.name.startswith("SECOC_"):
+                continue
             sources = [classic.message(p + suffix) for p in parts.get(m.logical, (m.logical,))]
             (twin,) = {s.layout_key()[2:] for c in sources for s in c.signals
                        if s.name == sig.name} or {None}  # one layout but the start bit
             assert sig.layout_key()[2:] == twin, (m.name, sig.name)
-        if m.logical in parts:
-            assert m.length == 16 and m.frame_id == classic.message(
+        if m.logical in parts:  # 16 bytes of sample, 8 of trailer
+            assert m.length == 24 and m.frame_id == classic.message(
                 parts[m.logical][0] + suffix).frame_id
+        else:
+            assert m.length == classic.message(m.name).length + 8 == 16
 
 
 @settings(max_examples=60, deadline=None)
@@ -60,7 +69,7 @@ def test_a_sample_is_one_fd_frame_and_decodes_as_in_classic(stamp: int, x: tuple
     sample = SensorSample(stamp, x, v)  # type: ignore[arg-type]
     fd_tx, fd_rx = Codec(FD), Codec(FD)
     (frame,) = fd_tx.encode(sample)
-    assert frame.is_fd and frame.bitrate_switch and frame.dlc == 16
+    assert frame.is_fd and frame.bitrate_switch and frame.dlc == 24
     fwd = fd_tx.forward(frame)
     assert fwd is not None and fwd.is_fd
     got = fd_rx.assembler(SensorSample).add_result(fd_rx.decode(fwd, reference_tick=stamp))
@@ -73,14 +82,20 @@ def test_a_sample_is_one_fd_frame_and_decodes_as_in_classic(stamp: int, x: tuple
     np.testing.assert_array_equal(dbc_wire(FD).carry_sample(wire.T), dbc_wire().carry_sample(wire.T))
 
 
-def test_the_crc_covers_all_sixteen_bytes() -> None:
+def test_the_crc_covers_the_sixteen_pdu_bytes_and_not_the_trailer() -> None:
     codec = Codec(FD)
     (frame,) = codec.encode(PlantTruth(3, (0.01, 0.02, 0.3, 0.4), 1.0))
-    data = bytearray(frame.data)
-    data[15] ^= 0x01  # a reserved bit of the last byte
-    bad = can.Message(arbitration_id=frame.arbitration_id, is_extended_id=False, dlc=16,
-                      data=data, is_fd=True, bitrate_switch=True)
-    assert Codec(FD).decode(bad).reason is Rejection.E2E_ERROR
+    assert frame.data[16:] == bytes(8)  # without security the trailer is sent as zeros
+
+    def flipped(byte: int) -> can.Message:
+        data = bytearray(frame.data)
+        data[byte] ^= 0x01
+        return can.Message(arbitration_id=frame.arbitration_id, is_extended_id=False, dlc=24,
+                           data=data, is_fd=True, bitrate_switch=True)
+
+    assert Codec(FD).decode(flipped(15)).reason is Rejection.E2E_ERROR  # a reserved PDU bit
+    for byte in range(16, 24):  # the SecOC trailer: outside the CRC (SecOC checks it)
+        assert Codec(FD).decode(flipped(byte)).ok, byte
 
 
 def test_a_classic_frame_is_refused_by_the_fd_codec_and_the_other_way_round() -> None:

@@ -214,64 +214,66 @@ def test_message_timings_periods() -> None:
     assert t["SYNC"].period_s == pytest.approx(1e-3)
     assert t["NODE_STATUS_PLANT"].period_s == pytest.approx(0.1)
     assert t["FAULT_STATS"].period_s == pytest.approx(0.5)  # 1000 ms / 2 frames per cycle
-    assert t["PLANT_TRUTH"].transmission_time_s == pytest.approx(163 * US)
+    assert t["PLANT_TRUTH"].transmission_time_s == pytest.approx(205.5 * US)  # 16 + 8 bytes
     with pytest.raises(ParameterError, match="'NOPE'"):
         topology_message_timings(1e-3, jitter_s={"NOPE": 1e-3})
 
 
 def test_fd_gateway_1khz_by_hand() -> None:
-    # 500 kbit/s / 2 Mbit/s: tau = 2 us; C = 123 us (8 bytes), 163 us (16 bytes); T = 1 ms.
-    # Bus A: SYNC: no hp, B = 163 (PLANT_TRUTH), w = 163, R = 163 + 123 = 286.
-    # Bus B: SYNC bridged: J = 286 - 123 = 163; B = 163 (SENSOR_SAMPLE_RX);
-    #   R = 163 + 163 + 123 = 449.
-    # Bus B: ACTUATOR_CMD_TX (queued at its period start): B = 163, hp SYNC (J 163):
-    #   w = 163 + ceil((w + 163 + 2)/1000) 123: 286 -> 286;  R = 286 + 123 = 409.
-    # Bus A: ACTUATOR_CMD_RX: J = 409 - 123 = 286; B = 163; w = 163 + 123 = 286;
-    #   R = 286 + 286 + 123 = 695.
+    # 500 kbit/s / 2 Mbit/s: tau = 2 us; T = 1 ms; with the SecOC trailer C = 163 us
+    # (8 + 8 bytes: SYNC, ACTUATOR_CMD, NODE_STATUS, FAULT_STATS), 205.5 us (16 + 8 bytes:
+    # SENSOR_SAMPLE, PLANT_TRUTH).
+    # Bus A: SYNC: no hp, B = 205.5 (PLANT_TRUTH), w = 205.5, R = 205.5 + 163 = 368.5.
+    # Bus B: SYNC bridged: J = 368.5 - 163 = 205.5; B = 205.5 (SENSOR_SAMPLE_RX);
+    #   R = 205.5 + 205.5 + 163 = 574.
+    # Bus B: ACTUATOR_CMD_TX (queued at its period start): B = 205.5, hp SYNC (J 205.5):
+    #   w = 205.5 + ceil((w + 205.5 + 2)/1000) 163: 368.5 -> 368.5;  R = 368.5 + 163 = 531.5.
+    # Bus A: ACTUATOR_CMD_RX: J = 531.5 - 163 = 368.5; B = 205.5; w = 205.5 + 163 = 368.5;
+    #   R = 368.5 + 368.5 + 163 = 900.
     res = topology_response_times(1e-3, 500_000, data_bitrate=2_000_000, topology="gateway",
                                   node_events=False, dbc_path=FD)
     a, b = by_name(res["A"]), by_name(res["B"])
-    assert a["SYNC"].response_time_s == pytest.approx(286 * US)
-    assert b["SYNC"].jitter_s == pytest.approx(163 * US)
-    assert b["SYNC"].response_time_s == pytest.approx(449 * US)
-    assert b["ACTUATOR_CMD_TX"].response_time_s == pytest.approx(409 * US)
-    assert a["ACTUATOR_CMD_RX"].jitter_s == pytest.approx(286 * US)
-    assert a["ACTUATOR_CMD_RX"].response_time_s == pytest.approx(695 * US)
-    # SENSOR_SAMPLE_RX on B: J = R(SAMPLE_TX on A) - 163 = 572 - 163 = 409, B = 123,
-    #   hp SYNC (J 163), CMD_TX: w = 123 + ceil((w+165)/1000) 123 + ceil((w+2)/1000) 123
-    #   = 369;  R = 409 + 369 + 163 = 941 <= 1000: the worst per-tick frame of the set.
-    assert b["SENSOR_SAMPLE_RX"].response_time_s == pytest.approx(941 * US)
-    assert all(r.schedulable for rs in res.values() for r in rs)
+    assert a["SYNC"].response_time_s == pytest.approx(368.5 * US)
+    assert b["SYNC"].jitter_s == pytest.approx(205.5 * US)
+    assert b["SYNC"].response_time_s == pytest.approx(574 * US)
+    assert b["ACTUATOR_CMD_TX"].response_time_s == pytest.approx(531.5 * US)
+    assert a["ACTUATOR_CMD_RX"].jitter_s == pytest.approx(368.5 * US)
+    assert a["ACTUATOR_CMD_RX"].response_time_s == pytest.approx(900 * US)
+    # SENSOR_SAMPLE_TX on A: B = 205.5, hp SYNC, CMD_RX (J 368.5):
+    #   w = 205.5 + ceil((w+2)/1000) 163 + ceil((w+370.5)/1000) 163 = 531.5; R = 737.
+    # SENSOR_SAMPLE_RX on B: J = 737 - 205.5 = 531.5, B = 163, hp SYNC (J 205.5), CMD_TX:
+    #   w = 163 + 163 + 163 = 489; R(0) = 531.5 + 489 + 205.5 = 1226 > 1000; the busy
+    #   period holds Q = 2 instances, R(1) = 531.5 + 694.5 - 1000 + 205.5 = 431.5.
+    assert a["SENSOR_SAMPLE_TX"].response_time_s == pytest.approx(737 * US)
+    assert b["SENSOR_SAMPLE_RX"].response_time_s == pytest.approx(1226 * US)
+    assert b["SENSOR_SAMPLE_RX"].reason == "deadline"
+    # PLANT_TRUTH on A: B = 163, hp SYNC, CMD_RX (J 368.5), SAMPLE_TX:
+    #   w = 163 + 163 + 163 + 205.5 = 694.5 -> CMD_RX twice (ceil(1065/1000) = 2): 857.5;
+    #   R = 857.5 + 205.5 = 1063 > 1000.
+    assert a["PLANT_TRUTH"].response_time_s == pytest.approx(1063 * US)
+    late = {r.name for rs in res.values() for r in rs if not r.schedulable}
+    assert late == {"SENSOR_SAMPLE_RX", "PLANT_TRUTH"}
 
 
 def test_fd_single_bus_1khz_by_hand() -> None:
-    # J = 0 everywhere: PLANT_TRUTH (0x050): B = 123 (NODE_STATUS), hp SYNC, CMD_RX,
-    # CMD_TX (123 each), SAMPLE_RX, SAMPLE_TX (163 each) = 695:
-    #   w = 123 + 695 = 818 -> 818;  R = 818 + 163 = 981 <= 1000.
+    # J = 0 everywhere.  SYNC: B = 205.5, R = 368.5.  SENSOR_SAMPLE_TX (0x032): B = 205.5
+    # (PLANT_TRUTH), hp SYNC, CMD_RX, CMD_TX (163 each), SAMPLE_RX (205.5):
+    #   w = 205.5 + 489 + 205.5 = 900;  R = 900 + 205.5 = 1105.5 > 1000 (q = 1, 2 of its
+    #   busy period give 1005.5 and 905.5).  PLANT_TRUTH: hep utilisation
+    #   (3 x 163 + 3 x 205.5) / 1000 = 1.1055 >= 1: overload, and every frame below it.
     plain = by_name(topology_response_times(1e-3, 500_000, data_bitrate=2_000_000,
                                             derive_jitter=False, dbc_path=FD)["CAN"])
-    assert plain["PLANT_TRUTH"].response_time_s == pytest.approx(981 * US)
-    assert all(r.schedulable for r in plain.values())
-    # Injector jitter: CMD_TX: B = 163, hp SYNC, CMD_RX (J 409):
-    #   w = 163 + ceil((w+2)/1000) 123 + ceil((w+411)/1000) 123 = 409; R = 532,
-    #   so J(CMD_RX) = 532 - 123 = 409 (a fixed point).  SAMPLE_TX: B = 163, hp SYNC,
-    #   CMD_RX (J 409), CMD_TX, SAMPLE_RX (J 981):
-    #   w = 163 + 123 + 246 + 123 + 326 = 981 (ceil((981+983)/1000) = 2);  R = 1144 > 1 ms,
-    #   so J(SAMPLE_RX) = 1144 - 163 = 981 (a fixed point).
-    fwd = by_name(topology_response_times(1e-3, 500_000, data_bitrate=2_000_000,
-                                          node_events=False, dbc_path=FD)["CAN"])
-    assert fwd["ACTUATOR_CMD_TX"].response_time_s == pytest.approx(532 * US)
-    assert fwd["ACTUATOR_CMD_RX"].jitter_s == pytest.approx(409 * US)
-    assert fwd["SENSOR_SAMPLE_TX"].response_time_s == pytest.approx(1144 * US)
-    assert fwd["SENSOR_SAMPLE_RX"].jitter_s == pytest.approx(981 * US)
-    assert not fwd["SENSOR_SAMPLE_RX"].schedulable
-    # With the sensor queued on PLANT_TRUTH's arrival the jitter grows without bound.
+    assert plain["SYNC"].response_time_s == pytest.approx(368.5 * US)
+    assert plain["SENSOR_SAMPLE_TX"].response_time_s == pytest.approx(1105.5 * US)
+    assert plain["PLANT_TRUTH"].reason == "overload"
+    assert math.isinf(plain["PLANT_TRUTH"].response_time_s)
+    assert all(plain[n].reason == "overload" for n in plain if n.startswith("NODE_STATUS"))
     start = time.perf_counter()
     chained = by_name(topology_response_times(1e-3, 500_000, data_bitrate=2_000_000,
                                               dbc_path=FD)["CAN"])
     assert time.perf_counter() - start < 10
-    assert chained["SENSOR_SAMPLE_TX"].reason == "unbounded jitter"
-    assert chained["SYNC"].response_time_s == pytest.approx(286 * US)  # above it: exact
+    assert chained["SYNC"].response_time_s == pytest.approx(368.5 * US)  # above it: exact
+    assert not chained["SENSOR_SAMPLE_TX"].schedulable
 
 
 def test_classic_10ms_by_hand() -> None:
@@ -316,7 +318,7 @@ def _us(seconds: float) -> str:
 def test_rta_figures_in_the_docs() -> None:
     """The figures the text quotes: hand-checked above, or copied from the tables (drift)."""
     text = DOC.read_text(encoding="utf-8")
-    for figure in ("941 µs", "981 µs", "3.5 ms", "3.25 ms"):  # by hand, above
+    for figure in ("1 226 µs", "1 063 µs", "3.5 ms", "3.25 ms"):  # by hand, above
         assert figure in text, figure
 
     def run(period: float, bitrate: int, data: int | None, topology: str, node_events: bool,
@@ -333,20 +335,21 @@ def test_rta_figures_in_the_docs() -> None:
     classic_chained = run(1e-2, 500_000, None, "single", True, None)["CAN"]
     tick = [r for r in classic_fwd.values() if r.period_s == 1e-2]
     figures = [
-        fwd["A"]["NODE_STATUS_CONTROLLER"].response_time_s,  # 2 823
-        chained["A"]["ACTUATOR_CMD_RX"].response_time_s,  # 1 021
-        chained["A"]["SENSOR_SAMPLE_TX"].response_time_s,  # 1 513
-        chained["B"]["SENSOR_SAMPLE_RX"].response_time_s,  # 1 882
-        max(r.response_time_s for r in single.values() if r.period_s == 1e-3),  # 1 962
+        fwd["A"]["NODE_STATUS_CONTROLLER"].response_time_s,
+        chained["A"]["ACTUATOR_CMD_RX"].response_time_s,
+        chained["A"]["SENSOR_SAMPLE_TX"].response_time_s,
+        chained["B"]["SENSOR_SAMPLE_RX"].response_time_s,
         max(r.response_time_s for r in tick),  # 4 860
         max(r.response_time_s for r in classic_chained.values()),  # 8 100
         max(r.response_time_s for r in classic_fwd.values() if r.period_s > 1e-2),  # 4 590
     ]
     for seconds in figures:
         assert _us(seconds) in text, _us(seconds)
-    assert all(r.schedulable for bus in fwd.values() for r in bus.values())
+    # With the SecOC trailer 500 k / 2 M no longer carries 1 kHz: late in both models.
+    assert not fwd["B"]["SENSOR_SAMPLE_RX"].schedulable
     assert not any(r.schedulable for name, r in chained["A"].items()
                    if name in ("ACTUATOR_CMD_RX", "SENSOR_SAMPLE_TX"))
+    assert not single["PLANT_TRUTH"].schedulable
     assert all(r.schedulable for r in classic_chained.values())
     for node_events in (False, True):  # "At 1 / 4 Mbit/s every frame meets D = T"
         fast = run(1e-3, 1_000_000, 4_000_000, "gateway", node_events, FD)

@@ -1,8 +1,10 @@
-"""The netsusp wire protocol: DBC-defined frames, typed records, AUTOSAR E2E Profile 11.
+"""The netsusp wire protocol: DBC-defined frames, typed records, AUTOSAR E2E Profile 11,
+and SecOC-style authentication of the CAN FD frames.
 
-Everything on the bus is defined in ``dbc/netsusp.dbc`` and encoded and decoded with
-cantools (loaded once, strict); nothing here opens a bus.  :class:`Codec`,
-:class:`SampleAssembler`, :func:`dbc_wire` (the wire's rounding), :func:`bus_load`.
+Everything on the bus is defined in ``dbc/netsusp.dbc`` (and ``dbc/netsusp_fd.dbc``,
+derived from it) and encoded and decoded with cantools (loaded once, strict); nothing
+here opens a bus.  :class:`Codec`, :class:`SampleAssembler`, :class:`Security` and
+:class:`KeyRing`, :func:`dbc_wire` (the wire's rounding), :func:`bus_load`.
 """
 
 from .busload import (
@@ -48,7 +50,29 @@ from .records import (
                   SensorSample,
                   SyncRecord,
 )
-from .spec import DBC_FILES, MessageSpec, ProtocolSpec, SignalSpec, default_dbc_path, load_spec
+from .secoc import (
+    KEY_FILE_FORMAT,
+    REPLAY_WINDOW,
+    FreshnessWindow,
+    KeyRing,
+    Security,
+    aes_cmac,
+    authenticator,
+    bump_trip,
+    new_key_file,
+    read_key_file,
+    verified_signers,
+    write_key_file,
+)
+from .spec import (
+    DBC_FILES,
+    MessageSpec,
+    ProtocolSpec,
+    SecOCSpec,
+    SignalSpec,
+    default_dbc_path,
+    load_spec,
+)
 from .stamp import STAMP_BITS, unwrap_stamp, wrap_stamp
 from .timing import (
     MessageTiming,
@@ -72,4 +96,7 @@ __all__ = [
     "fd_frame_bits", "frame_time_s", "message_buses", "message_frame_time_s", "message_nodes",
     "message_rate_per_s", "release_triggers", "response_times", "topology_load",
     "topology_message_timings", "topology_response_times",
+    "KEY_FILE_FORMAT", "REPLAY_WINDOW", "FreshnessWindow", "KeyRing", "SecOCSpec", "Security",
+    "aes_cmac", "authenticator", "bump_trip", "new_key_file", "read_key_file",
+    "verified_signers", "write_key_file",
 ]

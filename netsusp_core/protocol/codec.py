@@ -1,9 +1,11 @@
-"""Records <-> CAN frames through the DBC (cantools), with E2E Profile 11 protection.
+"""Records <-> CAN frames through the DBC (cantools), with E2E Profile 11 protection and,
+on CAN FD, SecOC-style authentication (:class:`~netsusp_core.protocol.secoc.Security`).
 
 Which record field travels in which signal is declared once, in :data:`SAMPLE_LAYOUTS`
 and :data:`RECORD_FIELDS`: encoding, decoding and the check that DBC and records agree
 all read them.  cantools encodes and decodes (``strict=True``); this module adds the E2E
-header, stamp wrapping, the range check on receive and the injector's TX -> RX forward.
+header, the SecOC trailer's MAC and freshness, stamp wrapping, the range check on
+receive and the injector's TX -> RX forward.
 Decoding never raises on a bad frame: the :class:`DecodeResult` says why (``reason``,
 ``detail`` naming message and signal) and carries no record.  Encoding a value outside
 its signal's range raises :class:`~netsusp_core.errors.EncodeError` naming both.
@@ -11,6 +13,7 @@ its signal's range raises :class:`~netsusp_core.errors.EncodeError` naming both.
 
 from __future__ import annotations
 
+import hmac
 import math
 import os
 from collections import Counter
@@ -20,7 +23,7 @@ from typing import Any, Literal, NamedTuple
 import can
 from can.typechecking import CanFilter
 
-from netsusp_core.errors import DecodeError, EncodeError, ProtocolError
+from netsusp_core.errors import DecodeError, EncodeError, ProtocolError, SecurityError
 
 from .e2e import P11_MAX_COUNTER, E2EChecker, E2ECounters, E2EProtector, E2EStatus, p11_crc
 from .records import (
@@ -35,6 +38,14 @@ from .records import (
     SamplePart,
     SensorSample,
     SyncRecord,
+)
+from .secoc import (
+    COUNTER_BITS,
+    MAX_COUNTER,
+    Authenticator,
+    FreshnessWindow,
+    Security,
+    verified_signers,
 )
 from .spec import MessageSpec, ProtocolSpec, load_spec
 from .stamp import unwrap_stamp
@@ -101,6 +112,13 @@ class Rejection(Enum):
     WRONG_SEQUENCE = "WRONG_SEQUENCE"  # E2E: counter jumped beyond MaxDeltaCounter
     BAD_SIGNAL = "BAD_SIGNAL"  # a value outside its DBC range or value table
     MALFORMED = "MALFORMED"  # anything else that made the frame undecodable
+    BAD_MAC = "BAD_MAC"  # SecOC: the MAC does not authenticate it (forged, altered, wrong key or trip)
+    REPLAYED = "REPLAYED"  # SecOC: its freshness value was accepted before (a copy)
+    STALE = "STALE"  # SecOC: an older boot, or a counter below the anti-replay window
+
+
+#: The SecOC rejections: not E2E matters (the CRC was good), not counted as E2E errors.
+_SECOC_REJECTIONS = frozenset({Rejection.BAD_MAC, Rejection.REPLAYED, Rejection.STALE})
 
 
 class DecodeResult(NamedTuple):
@@ -115,6 +133,9 @@ class DecodeResult(NamedTuple):
     reason: Rejection | None = None
     detail: str = ""
     counter: int | None = None
+    #: SecOC: True if MAC and freshness were verified; False if read without verifying
+    #: (the forwarding node holds no key but its own); None without security.
+    authenticated: bool | None = None
 
     @property
     def ok(self) -> bool:
@@ -160,6 +181,16 @@ class Codec:
     and its receiver state and counters (:attr:`checker`, MaxDeltaCounter from the
     DBC's ``E2EMaxDeltaCounter``).  The DBC is parsed once per process.
 
+    With ``security`` (CAN FD only) the codec signs every frame it encodes as
+    ``security.node`` (SECOC_FRESHNESS: its boot and a counter per SecOCDataId;
+    SECOC_MAC: AES-CMAC/32) and verifies every frame it decodes: the MAC with the
+    signer's key first, then the freshness (:class:`~netsusp_core.protocol.secoc.
+    FreshnessWindow` per signer and data ID), so a forged frame never changes any
+    state.  Without it (the default) the trailer of an FD frame is sent as zeros and
+    not checked, and classic frames are what they always were.  The node that forwards
+    (the injector) holds no other node's key: it reads their frames without verifying
+    them (``DecodeResult.authenticated`` False) and forwards them unchanged.
+
     Examples
     --------
     >>> codec = Codec()
@@ -170,7 +201,8 @@ class Codec:
     ActuatorCommand(stamp=7, force=120.5, valid=True)
     """
 
-    def __init__(self, dbc_path: str | os.PathLike[str] | None = None) -> None:
+    def __init__(self, dbc_path: str | os.PathLike[str] | None = None,
+                 security: Security | None = None) -> None:
         self.spec: ProtocolSpec = load_spec(dbc_path)
         self._messages = {n: _Message(m, self.spec.db) for n, m in self.spec.messages.items()}
         self._by_id = {m.spec.frame_id: m for m in self._messages.values()}
@@ -187,6 +219,34 @@ class Codec:
         self.checker = E2EChecker({n: e.max_delta_counter for n, e in e2e.items()},
                                   stamp_ordered, moduli.pop() if moduli else 1 << 16)
         self._rejected: Counter[Rejection] = Counter()
+        self.security = security
+        self._signer = ""  # the DBC node this codec signs as ("" without security)
+        self._macs: dict[str, Authenticator] = {}  # by DBC node: the keys it signs/verifies with
+        self._tx_counter: dict[int, int] = {}  # next freshness counter per SecOCDataId
+        self._freshness: dict[tuple[str, int], FreshnessWindow] = {}
+        self._forwarder = False  # the node that forwards others' frames (no keys of theirs)
+        if security is not None:
+            self._setup_security(security)
+
+    def _setup_security(self, security: Security) -> None:
+        if not self.spec.is_fd:
+            raise ProtocolError(
+                f"Codec: {self.spec.path.name}: classic frames have no room for a MAC "
+                "(ACTUATOR_CMD uses 53 of its 64 bits; a 32-bit MAC and a 32-bit freshness "
+                'value need 64 more): authenticate CAN FD frames, frame_format = "fd" '
+                "(docs/security.md)")
+        plain = sorted(m.name for m in self.spec.messages.values() if m.secoc is None)
+        if plain:
+            raise ProtocolError(f"Codec: {self.spec.path.name}: security needs every message "
+                                f"authenticated (SecOCProfile CMAC32); not: {', '.join(plain)}")
+        node = security.node_name
+        self._signer = node.upper()
+        for name in {node, *verified_signers(self.spec, node)}:
+            try:
+                self._macs[name.upper()] = Authenticator(security.keyring.key(name))
+            except SecurityError as exc:
+                raise SecurityError(f"Codec: node {node}: {exc}") from None
+        self._forwarder = self._signer in self.spec.forwarders
 
     def frame_id(self, message: str) -> int:
         """The CAN ID of DBC message ``message``."""
@@ -271,15 +331,43 @@ class Codec:
                 raise EncodeError(f"message {message}: signal E2E_COUNTER must be an int in "
                                   f"0..{P11_MAX_COUNTER}, got {counter!r}")
             values |= {"E2E_CRC": 0, "E2E_COUNTER": counter}
+        secoc, freshness = m.spec.secoc, 0
+        if secoc is not None:
+            if self.security is not None:
+                freshness = self._next_freshness(m.spec)
+            values |= {"SECOC_FRESHNESS": freshness, "SECOC_MAC": 0}
         try:
             data = bytearray(m.db.encode(values, scaling=True, padding=False, strict=True))
         except Exception as exc:  # cantools: EncodeError, KeyError, ValueError, OverflowError
             raise EncodeError(f"message {message}: {exc}") from None
-        if m.spec.e2e is not None:
-            data[m.spec.e2e.crc_byte] = p11_crc(m.spec.e2e.seed, data, m.spec.e2e.crc_byte)
+        if m.spec.e2e is not None:  # the CRC covers the authentic PDU, not the trailer
+            e2e = m.spec.e2e
+            data[e2e.crc_byte] = p11_crc(e2e.seed, _pdu(data, e2e.length), e2e.crc_byte)
+        if secoc is not None and self.security is not None:
+            mac = self._macs[self._signer].mac(secoc.data_id, data[:secoc.pdu_length],
+                                               self._trip, freshness)
+            data[secoc.mac_byte:secoc.mac_byte + len(mac)] = mac
+            self._tx_counter[secoc.data_id] = (freshness & MAX_COUNTER) + 1
         return can.Message(arbitration_id=m.spec.frame_id, is_extended_id=False,
                            dlc=m.spec.length, data=data, is_fd=m.spec.is_fd,
                            bitrate_switch=m.spec.bitrate_switch)
+
+    @property
+    def _trip(self) -> int:
+        return int(self.security.trip or 0) if self.security is not None else 0
+
+    def _next_freshness(self, spec: MessageSpec) -> int:
+        """SECOC_FRESHNESS of the next frame of ``spec``: boot | counter (EncodeError if
+        this codec may not sign it, or its counter is used up)."""
+        assert spec.secoc is not None and self.security is not None
+        if spec.secoc.signer != self._signer:
+            raise EncodeError(f"message {spec.name}: signed by {spec.secoc.signer.lower()}'s "
+                              f"key; this codec is {self._signer.lower()}'s and cannot sign it")
+        counter = self._tx_counter.get(spec.secoc.data_id, 0)
+        if counter > MAX_COUNTER:
+            raise EncodeError(f"message {spec.name}: SECOC_FRESHNESS counter used up "
+                              f"({MAX_COUNTER + 1} frames): restart with boot + 1, or a new trip")
+        return self.security.boot << COUNTER_BITS | counter
 
     def _signal_values(self, record: EncodableRecord) -> list[tuple[str, dict[str, Any]]]:
         """(logical message, payload signal values) for each frame of ``record``."""
@@ -331,24 +419,27 @@ class Codec:
         m, counter, status = None, None, None
         try:
             m = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
-            record, counter, status = self._decode(m, msg, check, reference_tick)
+            record, counter, status, authenticated = self._decode(m, msg, check,
+                                                                  reference_tick)
             assert m is not None
             return DecodeResult(msg.arbitration_id, m.spec.name, m.spec.logical,
-                                m.spec.identity, record, status, None, "", counter)
+                                m.spec.identity, record, status, None, "", counter,
+                                authenticated)
         except _Rejected as rejected:
             reason, detail, counter, status = rejected.args
         except Exception as exc:  # trust boundary: a node never dies of a bad frame
             reason, detail = Rejection.MALFORMED, f"undecodable: {type(exc).__name__}: {exc}"
         self._rejected[reason] += 1
         spec = m.spec if m is not None else None
-        if spec is not None and spec.e2e is not None and status is None:
+        if spec is not None and spec.e2e is not None and status is None and (
+                reason not in _SECOC_REJECTIONS):
             status = self.checker.error(spec.name) if check else E2EStatus.ERROR
         return DecodeResult(getattr(msg, "arbitration_id", None), spec.name if spec else None,
                             spec.logical if spec else None, spec.identity if spec else None,
                             None, status, reason, detail, counter)
 
-    def _decode(self, m: _Message | None, msg: Any, check: bool,
-                reference_tick: int | None) -> tuple[Record, int | None, E2EStatus | None]:
+    def _decode(self, m: _Message | None, msg: Any, check: bool, reference_tick: int | None
+                ) -> tuple[Record, int | None, E2EStatus | None, bool | None]:
         if msg.is_error_frame or msg.is_remote_frame:
             raise _Rejected(Rejection.FRAME_FORMAT, f"frame 0x{msg.arbitration_id:x} is "
                             "not a data frame", None, None)
@@ -367,11 +458,15 @@ class Codec:
         values = m.db.decode(data, decode_choices=False, scaling=True)
         counter = int(values["E2E_COUNTER"]) if spec.e2e else None
         if spec.e2e is not None:
-            crc = p11_crc(spec.e2e.seed, data, spec.e2e.crc_byte)
+            crc = p11_crc(spec.e2e.seed, _pdu(data, spec.e2e.length), spec.e2e.crc_byte)
             if crc != values["E2E_CRC"] or (counter or 0) > P11_MAX_COUNTER:
                 raise _Rejected(Rejection.E2E_ERROR, f"message {spec.name}: E2E_CRC "
                                 f"0x{values['E2E_CRC']:02x} (computed 0x{crc:02x}), E2E_COUNTER"
                                 f" {counter}", counter, None)
+        authenticated = None
+        if spec.secoc is not None and self.security is not None:
+            authenticated = self._authenticate(spec, data, values["SECOC_FRESHNESS"], check,
+                                               counter)
         for name, lo, hi, choices in m.checks:
             if not lo <= values[name] <= hi and values[name] not in choices:
                 raise _Rejected(Rejection.BAD_SIGNAL, f"message {spec.name}: signal {name} "
@@ -386,12 +481,47 @@ class Codec:
             raise _Rejected(Rejection.BAD_SIGNAL, f"message {spec.name}: {exc}", counter,
                             None) from None
         if spec.e2e is None:
-            return record, None, None
+            return record, None, None, authenticated
         status = self.checker.check(spec.name, counter or 0, stamp) if check else E2EStatus.OK
         if status is not E2EStatus.OK:
             raise _Rejected(Rejection[status.value], f"message {spec.name}: E2E_COUNTER "
                             f"{counter}: E2E {status.value}", counter, status)
-        return record, counter, status
+        return record, counter, status, authenticated
+
+    def _authenticate(self, spec: MessageSpec, data: bytes, freshness: int, check: bool,
+                      counter: int | None) -> bool:
+        """Verify the SecOC trailer: the MAC first, then (``check``) the freshness.
+
+        True if verified; False if this codec is the forwarder and does not hold the
+        signer's key (it reads, it cannot verify); else raises _Rejected.
+        """
+        secoc = spec.secoc
+        assert secoc is not None
+        mac = self._macs.get(secoc.signer)
+        if mac is None:
+            if self._forwarder:
+                return False
+            raise _Rejected(Rejection.BAD_MAC, f"message {spec.name}: no key of its signer "
+                            f"{secoc.signer.lower()} in this key ring", counter, None)
+        boot, ctr = freshness >> COUNTER_BITS, freshness & MAX_COUNTER
+        got = data[secoc.mac_byte:secoc.mac_byte + 4]
+        if not hmac.compare_digest(mac.mac(secoc.data_id, data[:secoc.pdu_length], self._trip,
+                                           freshness), got):
+            raise _Rejected(Rejection.BAD_MAC, f"message {spec.name}: SECOC_MAC 0x{got.hex()} "
+                            f"does not authenticate it as {secoc.signer.lower()}'s (trip "
+                            f"{self._trip}, boot {boot}, counter {ctr})", counter, None)
+        if check:
+            window = self._freshness.get((secoc.signer, secoc.data_id))
+            if window is None:
+                window = self._freshness[secoc.signer, secoc.data_id] = FreshnessWindow()
+            known = (window.boot, window.highest)
+            verdict = window.check(boot, ctr)
+            if verdict is not None:
+                raise _Rejected(Rejection[verdict], f"message {spec.name}: SECOC_FRESHNESS "
+                                f"boot {boot} counter {ctr} ({verdict}: {secoc.signer.lower()}"
+                                f" known at boot {known[0]}, highest counter {known[1]})",
+                                counter, None)
+        return True
 
     def no_new_data(self, message: str) -> E2EStatus:
         """Record that no frame of DBC message ``message`` arrived when one was due."""
@@ -405,6 +535,11 @@ class Codec:
     def rejected(self) -> dict[Rejection, int]:
         """Frames rejected by :meth:`decode`, by reason (a snapshot)."""
         return dict(self._rejected)
+
+
+def _pdu(data: bytearray | bytes, length: int) -> bytearray | bytes:
+    """The first ``length`` bytes (the authentic PDU), or all when that is the frame."""
+    return data if length in (0, len(data)) else data[:length]
 
 
 def _record(logical: str, values: dict[str, Any]) -> Record:

@@ -1,12 +1,13 @@
 """The protocol as read from the DBC: loaded once with cantools (strict) and validated.
 
 Rules checked: classic or CAN FD frame lengths, standard IDs, fixed point with the range
-inside the bit field, the E2E Profile 11 header, TX/RX twins with one layout and data ID,
-unique data IDs.  The DBC is package data (``netsusp_dbc`` = ``dbc/``), found by :mod:`importlib.resources`.
+inside the bit field, the E2E Profile 11 header, the SecOC trailer (CAN FD), TX/RX twins
+with one layout and data IDs, unique data IDs.  The DBC is package data (``netsusp_dbc`` = ``dbc/``), found by :mod:`importlib.resources`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -22,8 +23,8 @@ from netsusp_core.errors import ProtocolError
 from .e2e import P11_MAX_COUNTER, p11_seed
 from .records import Identity
 
-__all__ = ["DBC_FILES", "FD_LENGTHS", "SignalSpec", "E2ESpec", "MessageSpec", "ProtocolSpec",
-           "default_dbc_path", "load_spec"]
+__all__ = ["DBC_FILES", "FD_LENGTHS", "SECOC_TRAILER", "SignalSpec", "E2ESpec", "SecOCSpec",
+           "MessageSpec", "ProtocolSpec", "default_dbc_path", "load_spec"]
 
 #: NetsuspWrap: TICK and COUNT travel mod 2**bits (receivers unwrap or difference them);
 #: SATURATE is a counter that sticks at its maximum on encode.
@@ -36,6 +37,9 @@ SendType = Literal["PER_TICK", "CYCLIC"]
 DBC_FILES = {"classic": "netsusp.dbc", "fd": "netsusp_fd.dbc"}
 #: Data lengths a CAN FD frame can have (DLC 0..15).
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+#: The SecOC trailer's signals, in frame order: 32 bits each, big-endian (as SecOC
+#: serialises freshness value and authenticator), the frame's last 8 bytes.
+SECOC_TRAILER = ("SECOC_FRESHNESS", "SECOC_MAC")
 
 
 def default_dbc_path(frame_format: Literal["classic", "fd"] = "classic") -> Path:
@@ -101,6 +105,31 @@ class E2ESpec:
     max_delta_counter: int
     #: COUNTER: the counter's sequence is checked; STAMP: receivers order by STAMP instead.
     sequence: Literal["COUNTER", "STAMP"] = "COUNTER"
+    #: Bytes the CRC covers from the start: the whole frame, or the authentic PDU (the
+    #: bytes before a SecOC trailer).  0: the whole frame (a spec made by hand).
+    length: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class SecOCSpec:
+    """SecOC settings of one message (``SecOCProfile`` CMAC32, ``SecOCDataId``)."""
+
+    data_id: int
+    #: The DBC node whose key signs it: the sender, or for an RX identity its TX twin's
+    #: sender (the injector only forwards).
+    signer: str
+    #: Bytes before the trailer: the authentic PDU the MAC covers.
+    pdu_length: int
+
+    @property
+    def freshness_byte(self) -> int:
+        """Offset of SECOC_FRESHNESS (4 bytes, big-endian)."""
+        return self.pdu_length
+
+    @property
+    def mac_byte(self) -> int:
+        """Offset of SECOC_MAC (4 bytes: the CMAC's first four, in order)."""
+        return self.pdu_length + 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,6 +151,10 @@ class MessageSpec:
     #: A CAN FD frame (``VFrameFormat`` StandardCAN_FD), with bit-rate switch (``CANFD_BRS``).
     is_fd: bool = False
     bitrate_switch: bool = False
+    #: The DBC nodes that receive any of its signals.
+    receivers: tuple[str, ...] = ()
+    #: SecOC authentication (the CAN FD DBC), else None.
+    secoc: SecOCSpec | None = None
 
     def signal(self, name: str) -> SignalSpec:
         """The signal called ``name`` (ProtocolError if there is none)."""
@@ -132,8 +165,9 @@ class MessageSpec:
 
     @property
     def payload_signals(self) -> tuple[SignalSpec, ...]:
-        """Signals other than the E2E header."""
-        header = ("E2E_CRC", "E2E_COUNTER") if self.e2e else ()
+        """Signals other than the E2E header and the SecOC trailer."""
+        header = (("E2E_CRC", "E2E_COUNTER") if self.e2e else ()) + (
+            SECOC_TRAILER if self.secoc else ())
         return tuple(s for s in self.signals if s.name not in header)
 
 
@@ -144,6 +178,14 @@ class ProtocolSpec:
         self.path, self.db, self.messages = path, db, messages
         self.by_id = {m.frame_id: m for m in messages.values()}
         self._by_logical = {(m.logical, m.identity): m for m in messages.values()}
+        #: The nodes that send RX identities: they forward what others sent (the injector).
+        self.forwarders = frozenset(s for m in messages.values() if m.identity is Identity.RX
+                                    for s in m.senders)
+
+    @property
+    def is_authenticated(self) -> bool:
+        """True if every message carries a SecOC trailer (the CAN FD DBC)."""
+        return all(m.secoc is not None for m in self.messages.values())
 
     @property
     def is_fd(self) -> bool:
@@ -190,6 +232,9 @@ def _signal(msg: Any, sig: Any, db: Any) -> SignalSpec:
         raise ProtocolError(f"{where} is float or multiplexed; netsusp uses plain fixed point")
     if sig.minimum is None or sig.maximum is None:
         raise ProtocolError(f"{where} has no [min|max] range")
+    if sig.byte_order != "little_endian" and sig.name not in SECOC_TRAILER:
+        raise ProtocolError(f"{where} is big-endian; netsusp signals are Intel (little-endian)"
+                            " but the SecOC trailer")
     wrap = _attribute(sig, db, "NetsuspWrap") or "NONE"
     if wrap not in ("NONE", "TICK", "COUNT", "SATURATE"):
         raise ProtocolError(f"{where} has NetsuspWrap {wrap!r}")
@@ -220,7 +265,7 @@ def _signal(msg: Any, sig: Any, db: Any) -> SignalSpec:
     return spec
 
 
-def _e2e(msg: Any, db: Any, signals: tuple[SignalSpec, ...]) -> E2ESpec | None:
+def _e2e(msg: Any, db: Any, signals: tuple[SignalSpec, ...], length: int) -> E2ESpec | None:
     profile = _attribute(msg, db, "E2EProfile") or "NONE"
     if profile == "NONE":
         return None
@@ -246,8 +291,44 @@ def _e2e(msg: Any, db: Any, signals: tuple[SignalSpec, ...]) -> E2ESpec | None:
     sequence = _attribute(msg, db, "NetsuspE2ESequence") or "COUNTER"
     if sequence not in ("COUNTER", "STAMP") or (sequence == "STAMP" and "STAMP" not in by_name):
         raise ProtocolError(f"{where}: NetsuspE2ESequence {sequence!r} (STAMP needs a STAMP)")
+    if counter.start + counter.length > 8 * length:
+        raise ProtocolError(f"{where}: the E2E header must lie in the first {length} bytes "
+                            "(the authentic PDU)")
     return E2ESpec(data_id, p11_seed(data_id), crc.start // 8, max_delta,
-                   cast(Literal["COUNTER", "STAMP"], sequence))
+                   cast(Literal["COUNTER", "STAMP"], sequence), length)
+
+
+def _secoc(msg: Any, db: Any, signals: tuple[SignalSpec, ...]) -> SecOCSpec | None:
+    """The SecOC trailer of a message: SECOC_FRESHNESS and SECOC_MAC, 32 bits each,
+    unsigned, big-endian, byte-aligned, the frame's last 8 bytes."""
+    profile = _attribute(msg, db, "SecOCProfile") or "NONE"
+    where = f"DBC: message {msg.name}"
+    by_name = {s.name: s for s in signals}
+    if profile == "NONE":
+        if any(name in by_name for name in SECOC_TRAILER):
+            raise ProtocolError(f"{where}: SECOC_* signals without SecOCProfile CMAC32")
+        return None
+    if profile != "CMAC32":
+        raise ProtocolError(f"{where}: SecOCProfile {profile!r} is not supported (use CMAC32)")
+    if not msg.is_fd:
+        raise ProtocolError(f"{where}: SecOC needs CAN FD (a classic frame has no room)")
+    data_id = _attribute(msg, db, "SecOCDataId")
+    if isinstance(data_id, bool) or not isinstance(data_id, int) or not 0 <= data_id <= 0xFFFF:
+        raise ProtocolError(f"{where}: SecOCDataId {data_id!r} is not a 16-bit integer")
+    pdu = int(msg.length) - 8
+    for i, name in enumerate(SECOC_TRAILER):
+        sig = by_name.get(name)
+        first = pdu + 4 * i  # its first byte; big-endian: the MSB is bit 7 of that byte
+        if sig is None or (sig.length, sig.is_signed, sig.is_integer, sig.byte_order,
+                           sig.start) != (32, False, True, "big_endian", 8 * first + 7):
+            raise ProtocolError(f"{where}: {name} must be an unsigned 32-bit big-endian signal "
+                                f"in bytes {first}..{first + 3} (the SecOC trailer)")
+    for sig in signals:  # cantools (strict) rules out overlaps; nothing may follow the PDU
+        if sig.name not in SECOC_TRAILER and sig.start + sig.length > 8 * pdu:
+            raise ProtocolError(f"{where}: signal {sig.name} reaches into the SecOC trailer "
+                                f"(bytes {pdu}..{pdu + 7})")
+    return SecOCSpec(data_id, str(msg.senders[0]) if msg.senders else "", pdu)
+
 
 
 def _message(msg: Any, db: Any, names: set[str]) -> MessageSpec:
@@ -258,6 +339,7 @@ def _message(msg: Any, db: Any, names: set[str]) -> MessageSpec:
         raise ProtocolError(f"{where}: length {msg.length} is not a "
                             f"{'CAN FD' if msg.is_fd else 'classic CAN'} frame length")
     signals = tuple(_signal(msg, s, db) for s in msg.signals)
+    secoc = _secoc(msg, db, signals)
     identity, logical = None, msg.name
     for suffix, ident, other in (("_TX", Identity.TX, "_RX"), ("_RX", Identity.RX, "_TX")):
         if msg.name.endswith(suffix) and msg.name[: -len(suffix)] + other in names:
@@ -270,12 +352,15 @@ def _message(msg: Any, db: Any, names: set[str]) -> MessageSpec:
     return MessageSpec(
         name=msg.name, frame_id=int(msg.frame_id), length=int(msg.length), logical=logical,
         identity=identity, senders=tuple(msg.senders), signals=signals,
-        e2e=_e2e(msg, db, signals), send_type=cast(SendType, send_type),
+        e2e=_e2e(msg, db, signals, secoc.pdu_length if secoc else int(msg.length)),
+        send_type=cast(SendType, send_type),
         cycle_time_ms=int(msg.cycle_time) if msg.cycle_time else None,
         frames_per_cycle=int(_attribute(msg, db, "NetsuspFramesPerCycle") or 1),
         comment=msg.comment or "",
         is_fd=bool(msg.is_fd),
         bitrate_switch=bool(msg.is_fd) and str(_attribute(msg, db, "CANFD_BRS")) == "1",
+        receivers=tuple(sorted({str(r) for s in msg.signals for r in (s.receivers or ())})),
+        secoc=secoc,
     )
 
 
@@ -288,21 +373,37 @@ def _load(path: Path) -> ProtocolSpec:
     except Exception as exc:  # cantools raises several unrelated types on bad files
         raise ProtocolError(f"DBC: {path} is not a valid strict DBC: {exc}") from exc
     names = {m.name for m in db.messages}
-    spec = ProtocolSpec(path, db, {m.name: _message(m, db, names) for m in db.messages})
+    messages = {m.name: _message(m, db, names) for m in db.messages}
+    spec = ProtocolSpec(path, db, messages)
+    for name, m in messages.items():  # an RX identity is signed by its TX twin's sender
+        partner = spec.partner(m)
+        if m.secoc is not None and m.identity is Identity.RX and partner is not None:
+            messages[name] = dataclasses.replace(m, secoc=dataclasses.replace(
+                m.secoc, signer=partner.senders[0] if partner.senders else ""))
+    spec = ProtocolSpec(path, db, messages)
     data_ids: dict[int, str] = {}
+    secoc_ids: dict[int, str] = {}
     for m in spec.messages.values():
         partner = spec.partner(m)
         if partner is not None and (
             [s.layout_key() for s in m.signals] != [s.layout_key() for s in partner.signals]
             or m.length != partner.length or (m.e2e and m.e2e.data_id) != (
-                partner.e2e and partner.e2e.data_id)
+                partner.e2e and partner.e2e.data_id) or m.secoc != partner.secoc
         ):
             # MaxDeltaCounter may differ: the RX side sees the network's losses and order.
-            raise ProtocolError(f"DBC: message {m.name}: layout or E2E data ID differs from "
-                                f"{partner.name}")
+            raise ProtocolError(f"DBC: message {m.name}: layout, E2E or SecOC data ID differs "
+                                f"from {partner.name}")
         if m.e2e is not None and data_ids.setdefault(m.e2e.data_id, m.logical) != m.logical:
             raise ProtocolError(f"DBC: message {m.name}: E2EDataId 0x{m.e2e.data_id:04x} is "
                                 f"also used by {data_ids[m.e2e.data_id]}")
+        if m.secoc is not None:
+            if not m.secoc.signer:
+                raise ProtocolError(f"DBC: message {m.name}: SecOC needs a transmitter (the "
+                                    "signer)")
+            if secoc_ids.setdefault(m.secoc.data_id, m.logical) != m.logical:
+                raise ProtocolError(f"DBC: message {m.name}: SecOCDataId "
+                                    f"0x{m.secoc.data_id:04x} is also used by "
+                                    f"{secoc_ids[m.secoc.data_id]}")
     return spec
 
 

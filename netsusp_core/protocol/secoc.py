@@ -1,0 +1,416 @@
+"""SecOC-style authentication of the CAN FD frames: AES-CMAC/32, freshness, keys.
+
+Only the CAN FD DBC carries it (a classic 8-byte frame has no room).  Every FD message
+ends in an 8-byte trailer: ``SECOC_FRESHNESS``, the low 32 bits of the freshness value
+(boot, 4 bits | message counter, 28 bits), and ``SECOC_MAC``, the first 32 bits of
+AES-CMAC (RFC 4493) over
+
+    SecOCDataId (2 bytes, big-endian) || authentic PDU || full freshness value (8 bytes)
+
+with the authentic PDU the frame's bytes before the trailer (after E2E protection: E2E
+inside, SecOC outside) and the full freshness value ``trip (32) | boot (4) | counter
+(28)``.  The trip counter is not sent: every node of a run reads it from the key file,
+and it makes every frame of an earlier run fail the MAC.  A receiver keeps per (sender,
+SecOCDataId) the boot it knows, the highest counter and a 64-entry sliding anti-replay
+window (:class:`FreshnessWindow`, as IPsec's).
+
+Keys: one 128-bit AES key per sending node, in a JSON key file (:class:`KeyRing`,
+:func:`new_key_file`, :func:`bump_trip`); :class:`Security` is what
+:class:`~netsusp_core.protocol.Codec` takes.  Nothing here prints, reads a clock or
+draws random numbers: key material comes from an injected source.  docs/security.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import tempfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from cryptography.hazmat.primitives import cmac
+from cryptography.hazmat.primitives.ciphers import algorithms
+
+from netsusp_core.errors import SecurityError
+
+from .records import NodeId
+from .spec import ProtocolSpec, default_dbc_path, load_spec
+
+__all__ = ["KEY_FILE_FORMAT", "KEY_BYTES", "MAC_BYTES", "TRAILER_BYTES", "BOOT_BITS",
+           "COUNTER_BITS", "MAX_BOOT", "MAX_COUNTER", "MAX_TRIP", "REPLAY_WINDOW", "KEY_NODES",
+           "aes_cmac", "freshness_value", "authenticator", "Authenticator", "FreshnessWindow",
+           "KeyRing", "Security", "verified_signers", "read_key_file", "new_key_file",
+           "write_key_file", "bump_trip"]
+
+#: The ``format`` of a key file this version reads and writes.
+KEY_FILE_FORMAT = "netsusp-keys/1"
+#: AES-128: 16 bytes (32 hex digits) per sender.
+KEY_BYTES = 16
+#: The MAC on the wire: AES-CMAC truncated to its first 32 bits.
+MAC_BYTES = 4
+#: SECOC_FRESHNESS (4 bytes) + SECOC_MAC (4 bytes) at the end of every FD frame.
+TRAILER_BYTES = 8
+BOOT_BITS, COUNTER_BITS, TRIP_BITS = 4, 28, 32
+MAX_BOOT = (1 << BOOT_BITS) - 1
+MAX_COUNTER = (1 << COUNTER_BITS) - 1
+MAX_TRIP = (1 << TRIP_BITS) - 1
+#: Anti-replay window: counters up to 63 below the highest accepted may still arrive once.
+REPLAY_WINDOW = 64
+_WINDOW_MASK = (1 << REPLAY_WINDOW) - 1
+#: The senders a key file holds a key for (the DBC's nodes, lower case).
+KEY_NODES = tuple(n.name.lower() for n in NodeId)
+
+
+def aes_cmac(key: bytes, message: bytes) -> bytes:
+    """AES-CMAC (RFC 4493, NIST SP 800-38B) of ``message``: all 16 bytes.
+
+    >>> key = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
+    >>> aes_cmac(key, b"").hex()  # RFC 4493, example 1
+    'bb1d6929e95937287fa37d129b756746'
+    """
+    if len(key) != KEY_BYTES:
+        raise SecurityError(f"AES-CMAC: key of {len(key)} bytes, expected {KEY_BYTES}")
+    mac = cmac.CMAC(algorithms.AES(key))
+    mac.update(message)
+    return mac.finalize()
+
+
+def freshness_value(trip: int, boot: int, counter: int) -> int:
+    """The full 64-bit freshness value ``trip | boot | counter`` (SecurityError if a part
+    is outside its bits)."""
+    for name, value, limit in (("trip", trip, MAX_TRIP), ("boot", boot, MAX_BOOT),
+                               ("counter", counter, MAX_COUNTER)):
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= limit:
+            raise SecurityError(f"freshness: {name} must be an int in 0..{limit}, got {value!r}")
+    return trip << 32 | boot << COUNTER_BITS | counter
+
+
+class Authenticator:
+    """AES-CMAC/32 with one key, the CMAC state prepared once (a copy per frame)."""
+
+    __slots__ = ("_base",)
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) != KEY_BYTES:
+            raise SecurityError(f"SecOC: key of {len(key)} bytes, expected {KEY_BYTES}")
+        self._base = cmac.CMAC(algorithms.AES(bytes(key)))
+
+    def mac(self, data_id: int, pdu: bytes | bytearray, trip: int, freshness32: int) -> bytes:
+        """The 4 MAC bytes of one frame: CMAC over data ID, PDU, full freshness value."""
+        mac = self._base.copy()
+        mac.update(data_id.to_bytes(2, "big") + bytes(pdu)
+                   + (trip << 32 | freshness32).to_bytes(8, "big"))
+        return mac.finalize()[:MAC_BYTES]
+
+
+def authenticator(key: bytes, data_id: int, pdu: bytes, trip: int, boot: int,
+                  counter: int) -> bytes:
+    """The 32-bit MAC (4 bytes) SecOC sends for ``pdu`` under ``data_id`` and the
+    freshness value ``trip | boot | counter``; the definition, written out (the codec
+    uses :class:`Authenticator`, the same computation with the CMAC state kept)."""
+    if not 0 <= data_id <= 0xFFFF:
+        raise SecurityError(f"SecOC: data ID {data_id!r} outside 16 bits")
+    message = (data_id.to_bytes(2, "big") + bytes(pdu)
+               + freshness_value(trip, boot, counter).to_bytes(8, "big"))
+    return aes_cmac(key, message)[:MAC_BYTES]
+
+
+class FreshnessWindow:
+    """What a receiver knows of one (sender, SecOCDataId): boot, highest counter, window.
+
+    :meth:`check` is called only for a frame whose MAC is good (a forged frame never
+    changes the state).  Rules: the first frame, or a higher boot (the sender restarted
+    and rejoined), is accepted and resets the state; a lower boot is STALE; a counter
+    above the highest is accepted and slides the window; one within the 64 below it is
+    accepted once (the network delays and reorders), a second time REPLAYED; anything
+    older is STALE.
+    """
+
+    __slots__ = ("boot", "highest", "seen")
+
+    def __init__(self) -> None:
+        self.boot: int | None = None
+        self.highest = 0
+        self.seen = 0  # bit i: counter highest - i accepted
+
+    def check(self, boot: int, counter: int) -> Literal["REPLAYED", "STALE"] | None:
+        """None if the frame is fresh (the state records it), else why not."""
+        if self.boot is None or boot > self.boot:
+            self.boot, self.highest, self.seen = boot, counter, 1
+            return None
+        if boot < self.boot:
+            return "STALE"
+        if counter > self.highest:
+            self.seen = ((self.seen << (counter - self.highest)) | 1) & _WINDOW_MASK
+            self.highest = counter
+            return None
+        back = self.highest - counter
+        if back >= REPLAY_WINDOW:
+            return "STALE"
+        if self.seen >> back & 1:
+            return "REPLAYED"
+        self.seen |= 1 << back
+        return None
+
+
+def _node_name(node: str | NodeId) -> str:
+    """``plant``, ``sensor``, ``controller`` or ``injector`` (SecurityError otherwise)."""
+    name = node.name if isinstance(node, NodeId) else str(node)
+    if name.lower() not in KEY_NODES:
+        raise SecurityError(f"SecOC: node {node!r} is not one of {', '.join(KEY_NODES)}")
+    return name.lower()
+
+
+def verified_signers(spec: ProtocolSpec, node: str | NodeId) -> frozenset[str]:
+    """The senders whose frames ``node`` verifies: the signers of the authenticated
+    messages the DBC names it a receiver of -- none for the node that forwards the RX
+    identities (the fault injector): it is the network, it reads what it forwards but
+    holds no key but its own, so it cannot forge another node's frames."""
+    name = _node_name(node).upper()
+    if name in spec.forwarders:
+        return frozenset()
+    return frozenset(m.secoc.signer.lower() for m in spec.messages.values()
+                     if m.secoc is not None and name in m.receivers and m.secoc.signer != name)
+
+
+def _check_permissions(path: Path, mode: int) -> tuple[str, ...]:
+    if mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise SecurityError(f"key file {path}: mode {stat.S_IMODE(mode):04o} lets others write "
+                            "it (at most 0600): chmod 600 it or make a new one (netsusp keygen)")
+    if stat.S_IMODE(mode) & ~0o600:
+        return (f"key file {path}: mode {stat.S_IMODE(mode):04o} is wider than 0600 (others "
+                "may read the keys): chmod 600 it",)
+    return ()
+
+
+def _parse(text: str, where: str) -> tuple[int, dict[str, bytes]]:
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SecurityError(f"{where}: not JSON: {exc.msg} at line {exc.lineno} column "
+                            f"{exc.colno}") from None
+    if not isinstance(data, dict):
+        raise SecurityError(f"{where}: a JSON object expected, got {type(data).__name__}")
+    if data.get("format") != KEY_FILE_FORMAT:
+        raise SecurityError(f"{where}: format {data.get('format')!r}, expected "
+                            f"{KEY_FILE_FORMAT!r}")
+    trip = data.get("trip")
+    if isinstance(trip, bool) or not isinstance(trip, int) or not 0 <= trip <= MAX_TRIP:
+        raise SecurityError(f"{where}: trip must be an integer in 0..{MAX_TRIP}, got {trip!r}")
+    keys = data.get("keys")
+    if not isinstance(keys, dict):
+        raise SecurityError(f"{where}: keys must be an object of node: 32 hex digits, got "
+                            f"{type(keys).__name__}")
+    out = {}
+    for name, value in keys.items():
+        if name not in KEY_NODES:
+            raise SecurityError(f"{where}: keys.{name}: not a node (expected "
+                                f"{', '.join(KEY_NODES)})")
+        try:
+            key = bytes.fromhex(value) if isinstance(value, str) else None
+        except ValueError:
+            key = None
+        if key is None or len(value) != 2 * KEY_BYTES:
+            length = len(value) if isinstance(value, str) else type(value).__name__
+            raise SecurityError(f"{where}: keys.{name}: {2 * KEY_BYTES} hex digits (128 bits) "
+                                f"expected, got {length}")
+        out[name] = key
+    return trip, out
+
+
+def read_key_file(path: str | os.PathLike[str]) -> tuple[int, dict[str, bytes], tuple[str, ...]]:
+    """(trip, key per node, warnings) of a key file, every key checked.
+
+    SecurityError for a missing or unreadable file, bad JSON, another format, a trip
+    outside 32 bits, a key that is not 32 hex digits, or a file others may write;
+    a file others may read is a warning (the caller logs it).
+    """
+    p = Path(path)
+    try:
+        with p.open("r", encoding="utf-8") as f:
+            warnings = _check_permissions(p, os.fstat(f.fileno()).st_mode)
+            text = f.read()
+    except FileNotFoundError:
+        raise SecurityError(f"key file {p}: not found (make one: netsusp keygen --out {p})"
+                            ) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SecurityError(f"key file {p}: cannot read it: {exc}") from None
+    trip, keys = _parse(text, f"key file {p}")
+    return trip, keys, warnings
+
+
+@dataclass(frozen=True)
+class KeyRing:
+    """The keys one node holds and the run's trip counter.
+
+    Parameters
+    ----------
+    trip : int
+        The trip counter of the run (0 .. 2**32 - 1), the high half of every freshness
+        value.
+    keys : mapping of str to bytes
+        16-byte AES keys by node name (``plant``, ``sensor``, ``controller``,
+        ``injector``).
+    warnings : tuple of str
+        What :meth:`load` noticed but did not refuse (a key file others may read): the
+        node logs them.
+    """
+
+    trip: int
+    keys: Mapping[str, bytes]
+    warnings: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if isinstance(self.trip, bool) or not isinstance(self.trip, int) or not (
+                0 <= self.trip <= MAX_TRIP):
+            raise SecurityError(f"KeyRing: trip must be an int in 0..{MAX_TRIP}, got "
+                                f"{self.trip!r}")
+        keys = {}
+        for name, key in self.keys.items():
+            if len(key) != KEY_BYTES:
+                raise SecurityError(f"KeyRing: key of {name!r} has {len(key)} bytes, expected "
+                                    f"{KEY_BYTES}")
+            keys[_node_name(name)] = bytes(key)
+        object.__setattr__(self, "keys", keys)
+
+    def __repr__(self) -> str:  # never the key material
+        return f"KeyRing(trip={self.trip}, nodes={sorted(self.keys)})"
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], node: str | NodeId,
+             dbc_path: str | os.PathLike[str] | None = None) -> KeyRing:
+        """The key ring of ``node`` from a key file: its own key and the keys of the
+        senders it verifies (:func:`verified_signers`, from the DBC's receivers; default
+        the CAN FD DBC); every other key is dropped.
+
+        SecurityError as :func:`read_key_file`, or when a key the node needs is missing.
+        """
+        trip, keys, warnings = read_key_file(path)
+        return cls.for_node(trip, keys, node, dbc_path, source=f"key file {path}",
+                            warnings=warnings)
+
+    @classmethod
+    def for_node(cls, trip: int, keys: Mapping[str, bytes], node: str | NodeId,
+                 dbc_path: str | os.PathLike[str] | None = None, *, source: str = "keys",
+                 warnings: tuple[str, ...] = ()) -> KeyRing:
+        """What :meth:`load` keeps of ``keys`` for ``node``."""
+        name = _node_name(node)
+        spec = load_spec(dbc_path if dbc_path is not None else default_dbc_path("fd"))
+        needed = {name, *verified_signers(spec, name)}
+        missing = sorted(needed - set(keys))
+        if missing:
+            raise SecurityError(f"{source}: keys.{missing[0]} is missing (node {name} needs "
+                                f"the keys of {', '.join(sorted(needed))})")
+        return cls(trip, {n: keys[n] for n in sorted(needed)}, warnings)
+
+    def key(self, node: str | NodeId) -> bytes:
+        """The key of ``node`` (SecurityError if this ring does not hold it)."""
+        name = _node_name(node)
+        if name not in self.keys:
+            raise SecurityError(f"KeyRing: no key for {name} (this ring holds "
+                                f"{', '.join(sorted(self.keys)) or 'none'})")
+        return self.keys[name]
+
+
+@dataclass(frozen=True)
+class Security:
+    """What a :class:`~netsusp_core.protocol.Codec` needs to authenticate: the node's
+    key ring, which node it is (it signs as that node), the trip counter (None: the key
+    ring's) and its boot counter within the trip (0 .. 15; a node restarted within a run
+    uses its last boot + 1, so its receivers reset their freshness state for it)."""
+
+    keyring: KeyRing
+    node: str | NodeId
+    trip: int | None = None
+    boot: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "node", _node_name(self.node))
+        trip = self.keyring.trip if self.trip is None else self.trip
+        freshness_value(trip, self.boot, 0)  # range checks: trip, boot
+        object.__setattr__(self, "trip", trip)
+        self.keyring.key(self.node)  # it must be able to sign its own frames
+
+    @property
+    def node_name(self) -> str:
+        """The node as the key file names it (``plant`` ...)."""
+        return str(self.node)
+
+
+# -- key files -------------------------------------------------------------------------
+
+def _key_file_text(trip: int, keys: Mapping[str, bytes]) -> str:
+    data: dict[str, Any] = {"format": KEY_FILE_FORMAT, "trip": trip,
+                            "keys": {n: keys[n].hex() for n in KEY_NODES if n in keys}}
+    return json.dumps(data, indent=2) + "\n"
+
+
+def _write_private(path: Path, text: str, *, replace: bool) -> None:
+    """Write ``text`` to ``path`` with mode 0600: through a temporary file in the same
+    folder and ``os.replace`` (atomic), or, without ``replace``, only if it does not
+    exist."""
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    if not replace:
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            raise SecurityError(f"key file {path}: exists; not overwritten (--force replaces "
+                                "it, and every node then needs the new one)") from None
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            os.fchmod(f.fileno(), 0o600)
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        return
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            os.fchmod(f.fileno(), 0o600)
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_key_file(path: str | os.PathLike[str], trip: int, keys: Mapping[str, bytes], *,
+                   force: bool = False) -> Path:
+    """Write a key file (mode 0600; SecurityError if it exists and not ``force``)."""
+    ring = KeyRing(trip, keys)  # checks trip and key lengths
+    p = Path(path)
+    _write_private(p, _key_file_text(ring.trip, ring.keys), replace=force)
+    return p
+
+
+def new_key_file(path: str | os.PathLike[str], token_bytes: Callable[[int], bytes], *,
+                 force: bool = False, trip: int = 0) -> Path:
+    """A key file with a fresh 128-bit key per node from ``token_bytes(16)`` (the CLI
+    passes :func:`secrets.token_bytes`; a test a deterministic source)."""
+    keys = {}
+    for name in KEY_NODES:
+        key = token_bytes(KEY_BYTES)
+        if not isinstance(key, bytes) or len(key) != KEY_BYTES:
+            raise SecurityError(f"keygen: the key source gave {key!r:.40}, expected "
+                                f"{KEY_BYTES} bytes")
+        keys[name] = key
+    if len(set(keys.values())) != len(keys):
+        raise SecurityError("keygen: the key source gave the same key twice")
+    return write_key_file(path, trip, keys, force=force)
+
+
+def bump_trip(path: str | os.PathLike[str]) -> int:
+    """Add one to the trip counter of a key file, atomically (a temporary file and
+    ``os.replace``); the new trip.  The launcher does this once per run, so no frame of
+    an earlier run authenticates in this one.  SecurityError as :func:`read_key_file`,
+    or when the trip would pass 2**32 - 1 (make new keys then)."""
+    trip, keys, _ = read_key_file(path)
+    if trip >= MAX_TRIP:
+        raise SecurityError(f"key file {path}: trip {trip} is the last one (2**32 - 1): make "
+                            "new keys (netsusp keygen --force)")
+    _write_private(Path(path), _key_file_text(trip + 1, keys), replace=True)
+    return trip + 1

@@ -34,6 +34,8 @@ from netsusp_core.protocol import (
     NodeState,
     NodeStatus,
     Record,
+    Rejection,
+    Security,
 )
 from netsusp_core.scenario import Scenario
 
@@ -46,6 +48,8 @@ log = logging.getLogger("netsusp.nodes")
 
 #: A node that sees neither a frame nor progress for this long gives up [s].
 BARRIER_TIMEOUT_S = 30.0
+#: Rejections that mean a frame did not authenticate (SecOC), logged as intrusions.
+INTRUSION = frozenset({Rejection.BAD_MAC, Rejection.REPLAYED, Rejection.STALE})
 #: Version of the node reports' JSON layout.
 SCHEMA_VERSION = 1
 
@@ -127,6 +131,9 @@ class Node:
         :class:`~netsusp_nodes.clocks.LockstepClock` or :class:`~netsusp_nodes.clocks.RealtimeClock`.
     buses : sequence of can.BusABC, optional
         More buses to listen to (the injector as a gateway).
+    security : Security, optional
+        SecOC keys (CAN FD only): the node signs what it sends and verifies what it
+        reads (docs/security.md); None: E2E only.
     """
 
     node_id: ClassVar[NodeId]
@@ -136,10 +143,13 @@ class Node:
     extra_buses: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, bus: can.BusABC, scenario: Scenario, clock: Clock,
-                 buses: Sequence[can.BusABC] = ()) -> None:
+                 buses: Sequence[can.BusABC] = (), security: Security | None = None) -> None:
         self.bus, self.scenario, self.clock = bus, scenario, clock
         self.more_buses = tuple(buses)
-        self.codec = Codec(scenario.dbc_path)  # classic or CAN FD, as the scenario says
+        # classic or CAN FD, as the scenario says; authenticated with keys (FD only)
+        self.codec = Codec(scenario.dbc_path, security)
+        self._intrusions: dict[str, int] = {}  # rejected as forged/replayed since the log
+        self._intrusion_logged = -float("inf")
         self.n_ticks = scenario.n_ticks
         self.tick = 0
         self.state = NodeState.STARTING
@@ -285,7 +295,24 @@ class Node:
             self.on_record(record, result, msg)
         else:
             log.debug("%s: rejected: %s", self.node_id.name, result.detail)
+            if result.reason in INTRUSION:
+                self._intrusion(result)
         return 1
+
+    def _intrusion(self, result: DecodeResult) -> None:
+        """One WARNING per second at most for frames that fail authentication: a burst
+        of forged or replayed frames is one line, with its count by reason."""
+        assert result.reason is not None
+        reason = result.reason.value
+        self._intrusions[reason] = self._intrusions.get(reason, 0) + 1
+        now = self.clock.now()
+        if now - self._intrusion_logged >= 1.0:
+            counts = ", ".join(f"{n} {r}" for r, n in sorted(self._intrusions.items()))
+            log.warning("%s: rejected %s (not authentic or not fresh: forged, replayed, or "
+                        "duplicated by the network); last: %s", self.node_id.name, counts,
+                        result.detail)
+            self._intrusions.clear()
+            self._intrusion_logged = now
 
     def run(self) -> NodeReport:
         """Run until :attr:`done`; BusTimeoutError after BARRIER_TIMEOUT_S without progress

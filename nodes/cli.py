@@ -29,6 +29,7 @@ from netsusp_core import __version__
 from netsusp_core.cli import OneLineParser
 from netsusp_core.errors import BusError, NetsuspError
 from netsusp_core.files import write_json, write_timeseries
+from netsusp_core.protocol import KeyRing, Security
 from netsusp_core.scenario import FrameFormat, Mode, load_scenario
 
 from . import netns
@@ -59,6 +60,11 @@ def add_node_arguments(parser: argparse.ArgumentParser, *, run_dir: bool = True)
     if run_dir:
         parser.add_argument("--profile", metavar="FILE", help="write a cProfile of the node's "
                             "run loop to FILE (python -m pstats FILE)")
+        parser.add_argument("--keys", metavar="FILE", default=os.environ.get("NETSUSP_KEYS"),
+                            help="SecOC key file (netsusp keygen; CAN FD scenarios): sign "
+                            "and verify frames (default $NETSUSP_KEYS; none: E2E only)")
+        parser.add_argument("--boot", type=int, default=0, help="SecOC boot counter within "
+                            "the run's trip (0..15): a restarted node uses the next one")
     can.cli.add_bus_arguments(parser)
 
 
@@ -198,6 +204,13 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
     logging.getLogger("can").setLevel(logging.ERROR)  # backends warn at import time
     try:
         scenario = load_scenario(args.scenario)
+        security = None
+        if args.keys and args.keys != "none":
+            if scenario.frame_format is not FrameFormat.FD:
+                raise NetsuspError(f"--keys {args.keys}: scenario {scenario.name} has classic "
+                                   "frames, which have no room for a MAC (docs/security.md)")
+            security = Security(KeyRing.load(args.keys, cls.node_id, scenario.dbc_path),
+                                cls.node_id, boot=args.boot)
     except NetsuspError as exc:
         log.error("%s", exc)
         return 2
@@ -218,7 +231,7 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
             return 3
         if scenario.mode is Mode.REALTIME:
             log.info("realtime: %s", ", ".join(tune_for_realtime()) or "default scheduling")
-        node = cls(buses[0], scenario, clock_for(scenario), buses[1:])
+        node = cls(buses[0], scenario, clock_for(scenario), buses[1:], security)
         _run(node, args.profile)
         _write_report(node, args.run_dir, scenario.sample_period_s)
         return 0

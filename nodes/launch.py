@@ -25,6 +25,7 @@ import json
 import logging
 import os
 import re
+import secrets
 import signal
 import socket
 import subprocess
@@ -40,6 +41,7 @@ import can.cli
 from netsusp_core.cli import OneLineParser
 from netsusp_core.errors import BusError, NetsuspError
 from netsusp_core.files import write_json
+from netsusp_core.protocol.secoc import bump_trip, new_key_file
 from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
 
 from . import netns, supervise
@@ -72,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "in a private network namespace); default: the first that works here")
     ap.add_argument("--results", default="results", help="parent folder of the run folder")
     ap.add_argument("--run-id", help="name of the run folder (default <scenario>-<time>)")
+    ap.add_argument("--keys", metavar="FILE", help="SecOC key file for a CAN FD scenario "
+                    "(netsusp keygen; its trip counter is bumped each run); default: fresh "
+                    "keys per run in the run folder; none: E2E only (docs/security.md)")
     ap.add_argument("--restart", action="store_true", help="realtime: restart a sensor or "
                     "controller that dies or hangs (at most 3 times each); it rejoins while "
                     "the actuator is fail-safe")
@@ -122,6 +127,35 @@ def _configs(args: argparse.Namespace, tier: Tier | None,
     return [{**c, "fd": True} if fd else c for c in configs]
 
 
+def _keys(args: argparse.Namespace, scenario: Scenario, run_dir: Path) -> str | None:
+    """The key file the nodes get (None: E2E only), said in one line.
+
+    CAN FD scenarios are authenticated: with fresh keys per run (written into the run
+    folder, 0600) unless ``--keys FILE`` names the rig's own, whose trip counter is bumped
+    so that no frame recorded in an earlier run authenticates in this one.  Classic
+    frames have no room for a MAC.  The launcher inside the VM or the namespace takes
+    the file as the host prepared it.
+    """
+    if args.nodes_only or args.keys == "none":
+        if args.keys == "none" and not args.nodes_only:
+            print("netsusp: --keys none: frames carry E2E, not authenticated", flush=True)
+        return None if args.keys == "none" else args.keys
+    if scenario.frame_format is not FrameFormat.FD:
+        if args.keys:
+            raise NetsuspError(f"--keys {args.keys}: scenario {scenario.name} has classic "
+                               "frames, which have no room for a MAC (frame_format = \"fd\")")
+        print("netsusp: classic frames: E2E only, not authenticated (a CAN FD scenario is: "
+              "docs/security.md)", flush=True)
+        return None
+    if args.keys:
+        trip = bump_trip(args.keys)
+        print(f"netsusp: SecOC keys {args.keys}, trip {trip}", flush=True)
+        return str(Path(args.keys).resolve())
+    path = new_key_file(run_dir / "run.keys.json", secrets.token_bytes, force=True)
+    print(f"netsusp: SecOC: fresh keys for this run ({path.name})", flush=True)
+    return str(path)
+
+
 def _node_commands(args: argparse.Namespace, configs: list[dict[str, Any]], scenario_path: Path,
                    run_dir: Path) -> dict[str, list[str]]:
     """Each node's command line; with a gateway the controller sits on the second bus."""
@@ -135,7 +169,7 @@ def _node_commands(args: argparse.Namespace, configs: list[dict[str, Any]], scen
             bus += bus_argv(gateway, "gateway")
         commands[name] = [sys.executable, "-m", f"netsusp_nodes.{name}", "--scenario",
                           str(scenario_path), "--run-dir", str(run_dir), "--log-level",
-                          args.log_level, *bus]
+                          args.log_level, *bus, *(["--keys", args.keys] if args.keys else [])]
     return commands
 
 
@@ -152,6 +186,7 @@ def _inner_argv(args: argparse.Namespace, tier: Tier, run_dir: Path) -> list[str
         argv += ["--gateway-channel", "udp1"]  # the udp tier's second group
     if args.restart:
         argv.append("--restart")
+    argv += ["--keys", args.keys or "none"]  # as the host prepared them (_keys)
     return argv
 
 
@@ -204,10 +239,11 @@ def run(args: argparse.Namespace) -> int:
     if args.restart and scenario.mode is not Mode.REALTIME:
         raise NetsuspError("--restart: only a realtime run can take a node back (lockstep "
                            "ends cleanly with partial results instead)")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    args.keys = _keys(args, scenario, run_dir)
     if not _inside(tier):
         assert tier is not None
         print(f"netsusp: {why}", flush=True)
-        run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / STOP_FILE).unlink(missing_ok=True)
         rc, inner_started = _wrapped(tier, _inner_argv(args, tier, run_dir), phases, run_dir)
         if rc not in EXIT_OF.values():
@@ -243,7 +279,7 @@ def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
         print(f"netsusp: {viewer_hint(os.getpid())}", flush=True)
     buses: list[can.BusABC] = []
     logger = can.Logger(str(run_dir / "bus.log"))
-    progress = supervise.Progress(scenario, phases.get(f"{key}:first_tick_s"))
+    progress = supervise.Progress(scenario, phases.get(f"{key}:first_tick_s"), args.keys)
     recorder: supervise.Recorder | None = None
     stop = {"flag": False}
     old = {s: signal.signal(s, lambda *_: stop.update(flag=True))
@@ -284,10 +320,12 @@ def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
             if old_proc.poll() is None:
                 old_proc.kill()  # hung: it must not come back to life beside its successor
                 old_proc.wait()
+            boot = 1 + sum(r["node"] == name for r in restarts)  # SecOC: a new boot
             restarts.append({"node": name, "why": lost.why, "plant_tick": progress.tick,
-                             "at": time.time()})
+                             "at": time.time(), "boot": boot})
             print(f"netsusp: restarting {name} (restart {len(restarts)})", flush=True)
-            return supervise.start_nodes({name: commands[name]}, run_dir)[name]
+            return supervise.start_nodes({name: [*commands[name], "--boot", str(boot)]},
+                                         run_dir)[name]
 
         outcome = supervise.watch(procs, progress, interrupted, restart=restart)
     finally:

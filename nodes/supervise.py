@@ -34,12 +34,15 @@ from netsusp_core.metrics import RunningRms
 from netsusp_core.protocol import (
     Codec,
     FaultStats,
+    KeyRing,
     NodeId,
     NodeState,
     NodeStatus,
     PlantTruth,
     SamplePart,
+    Security,
 )
+from netsusp_core.protocol.secoc import read_key_file
 from netsusp_core.scenario import Scenario
 
 __all__ = ["ROOT", "NODES", "HEARTBEAT_TIMEOUT_S", "PARENT_ENV", "die_with_parent",
@@ -160,8 +163,14 @@ class Progress(can.Listener):
     start-up against ``start_estimate_s`` (last run's), the ticks from their rate.
     """
 
-    def __init__(self, scenario: Scenario, start_estimate_s: float | None = None) -> None:
-        self.codec, self.n = Codec(scenario.dbc_path), scenario.n_ticks
+    def __init__(self, scenario: Scenario, start_estimate_s: float | None = None,
+                 keys: str | None = None) -> None:
+        # with the run's keys it verifies what it reads: a forged heartbeat hides nothing
+        security = None
+        if keys:
+            trip, all_keys, _ = read_key_file(keys)
+            security = Security(KeyRing(trip, all_keys), "plant")  # it sends nothing
+        self.codec, self.n = Codec(scenario.dbc_path, security), scenario.n_ticks
         self.tick = 0
         self.faults: dict[int, FaultStats] = {}
         self.rms = RunningRms("sd", "td")

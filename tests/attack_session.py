@@ -1,0 +1,142 @@
+"""The attacks of docs/security.md, each beside a run of the four nodes.
+
+    python tests/attack_session.py OUT [--transport socketcan|udp] [--only KIND ...]
+
+Runs on real SocketCAN (vcan0: natively or inside scripts/vcan_vm.sh, as
+tests/test_attacks.py does) or on the udp tier (the attacker joins the run's private
+network namespace).  First a clean run of the attack scenario with candump-format
+recording (the log the replay attack plays back; with the same key file, its trip
+counter bumped), then one run per attack with ``tests/attacker.py`` started once the
+loop ticks.  Writes OUT/summary.json: per attack the launcher's exit status, the frames
+the attacker sent, every node's rejections by reason, the deviation from the offline
+prediction and the plant's fail-safe figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / "tests" / "data" / "scenarios_valid"
+LOCKSTEP = DATA / "fd_faults.toml"  # CAN FD: room for the MAC (docs/security.md)
+REALTIME = DATA / "fd_realtime_flood.toml"
+ATTACKS = ("random", "no_key", "replay", "bitflip", "control", "flood0", "flood_rx")
+UDP = {"interface": "udp_multicast", "channel": "239.74.163.2",
+       "bus_kwargs": json.dumps({"port": 43113})}
+
+
+def _launch(out: Path, run_id: str, scenario: Path, transport: str,
+            *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "netsusp_nodes.launch", "--scenario", str(scenario),
+         "--results", str(out), "--run-id", run_id, "--transport", transport, *extra],
+        cwd=ROOT, text=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def _namespace_pid(proc: subprocess.Popen[str], lines: list[str]) -> int | None:
+    """The udp tier prints ``nsenter --net=/proc/PID/ns/net``: the run's namespace."""
+    assert proc.stdout is not None
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            return None
+        lines.append(line)
+        if m := re.search(r"--net=/proc/(\d+)/ns/net", line):
+            return int(m.group(1))
+    return None
+
+
+def _wait_ticking(run: Path, proc: subprocess.Popen[str], frames: int = 300) -> bool:
+    log, deadline = run / "bus.log", time.monotonic() + 240  # the VM starts slowly
+    while time.monotonic() < deadline and proc.poll() is None:
+        if log.exists() and log.stat().st_size > frames * 60:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
+                 *extra: str, replay: Path | None = None) -> dict[str, object]:
+    """One run with ``kind``'s attacker beside it (None: a clean run)."""
+    run_id = kind or "clean"
+    t0 = time.monotonic()
+    proc = _launch(out, run_id, scenario, transport, *extra)
+    lines: list[str] = []
+    prefix: list[str] = []
+    bus = ["--interface", "socketcan", "--channel", "vcan0"]
+    if transport == "udp":
+        pid = _namespace_pid(proc, lines)
+        prefix = ["nsenter", f"--net=/proc/{pid}/ns/net"]
+        bus = ["--interface", UDP["interface"], "--channel", UDP["channel"], "--bus-kwargs",
+               UDP["bus_kwargs"]]
+    attacker = None
+    if kind is not None and _wait_ticking(out / run_id, proc):
+        cmd = [*prefix, sys.executable, str(ROOT / "tests" / "attacker.py"), kind, *bus, "--fd",
+               "--out", str(out / f"{kind}.sent.json")]
+        if kind.startswith("flood"):
+            cmd += ["--after", "3", "--seconds", "6"]
+        if replay is not None:
+            cmd += ["--replay", str(replay)]
+        attacker = subprocess.Popen(cmd, cwd=ROOT)
+    rest, _ = proc.communicate(timeout=900)
+    if attacker is not None:
+        attacker.terminate()
+        try:
+            attacker.wait(20)
+        except subprocess.TimeoutExpired:
+            attacker.kill()
+    result: dict[str, object] = {"rc": proc.returncode, "wall_s": time.monotonic() - t0,
+                                 "stdout": ("".join(lines) + rest)[-3000:]}
+    sent = out / f"{kind}.sent.json"
+    result["sent"] = json.loads(sent.read_text()) if sent.exists() else {}
+    metrics_path = out / run_id / "metrics.json"
+    if metrics_path.exists():
+        m = json.loads(metrics_path.read_text())
+        result["rel_diff"] = m["relative_difference"]
+        result["rejected"] = {n: (m[k] or {}).get("rejected") for n, k in (
+            ("plant", "plant"), ("sensor", "sensor"), ("controller", "controller_node"),
+            ("injector", "injector"))}
+        result["failsafe_episodes"] = m["plant"]["failsafe_episodes"]
+        result["failsafe_ticks"] = m["plant"]["failsafe_ticks"]
+        result["ticks"] = m["plant"]["ticks"]
+        result["interrupted"] = m["interrupted"]
+    ts = out / run_id / "timeseries.csv"
+    if ts.exists():  # the actuator's mode over the last third of the run (recovered?)
+        rows = ts.read_text().splitlines()
+        col = rows[0].split(",").index("actuator_mode")
+        tail = [float(r.split(",")[col]) for r in rows[1 + 2 * (len(rows) - 1) // 3:]]
+        result["normal_at_end"] = all(v == 0 for v in tail)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--transport", default="socketcan", choices=["socketcan", "udp"])
+    ap.add_argument("--only", nargs="*", choices=ATTACKS, default=list(ATTACKS))
+    a = ap.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    keys = a.out / "hil.keys.json"  # one key file for every run, as on a HIL rig
+    subprocess.run([sys.executable, "-m", "netsusp_core.cli", "keygen", "--out", str(keys),
+                    "--force"], check=True, cwd=ROOT, capture_output=True)
+    summary: dict[str, object] = {"transport": a.transport}
+    summary["clean"] = attacked_run(a.out, None, LOCKSTEP, a.transport, "--keys", str(keys))
+    for kind in a.only:
+        scenario = REALTIME if kind.startswith("flood") else LOCKSTEP
+        summary[kind] = attacked_run(
+            a.out, kind, scenario, a.transport, "--keys", str(keys),
+            replay=a.out / "clean" / "bus.log" if kind == "replay" else None)
+        (a.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    (a.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

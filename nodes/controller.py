@@ -50,6 +50,8 @@ class ControllerReport(NodeReport):
     joined_at_tick: int | None = None
     #: Ticks it sent COMMAND_VALID 0 (buffer 1 held beyond its limit).
     silent_ticks: int = 0
+    #: Realtime: ticks skipped because their SYNC never arrived (no command sent).
+    skipped_ticks: int = 0
 
 
 class ControllerNode(Node):
@@ -72,6 +74,7 @@ class ControllerNode(Node):
         self.joined_at: int | None = None  # realtime: the tick it started at
         self.informed = False  # a fresh sample since it joined (or it joined at tick 0)
         self.silent = 0  # commands sent with COMMAND_VALID 0
+        self.skipped = 0  # realtime: ticks whose SYNC never arrived
     def reads(self) -> tuple[str, ...]:
         return (*self.codec.messages(SensorSample, Identity.RX), *self.listens)
 
@@ -90,6 +93,12 @@ class ControllerNode(Node):
             self.stage.buffer.receive(sample.stamp, sample.values)
 
     def poll(self) -> bool:
+        if (self.clock.realtime and self.next_tick not in self.sync_at
+                and (later := [t for t in self.sync_at if t > self.next_tick])):
+            # SYNC(k) never came (lost, a flood) but a later one did: no command for the
+            # ticks between (the actuator holds, or goes fail-safe); go on from that one
+            self.skipped += min(later) - self.next_tick
+            self.next_tick = min(later)
         k, T = self.next_tick, self.scenario.sample_period_s
         sync = self.sync_at.get(k)  # realtime: tick k is due half a sample after SYNC(k)
         due = math.inf if sync is None else sync + T / 2
@@ -130,7 +139,7 @@ class ControllerNode(Node):
             road_information=self.stage.road_information,
             buffer1=BufferReport.of(self.stage.buffer, self.next_tick - (self.joined_at or 0)),
             joined_at_tick=self.joined_at,
-            silent_ticks=self.silent)
+            silent_ticks=self.silent, skipped_ticks=self.skipped)
 
 
 def main(argv: list[str] | None = None) -> int:

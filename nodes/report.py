@@ -199,7 +199,7 @@ def write(run_dir: Path, result: RunResult, prediction: BatchResult) -> None:
     """metrics.json and run.png (the bus run with the offline prediction drawn over it);
     for a realtime run timing.json and timing.png (latency and lateness histograms)."""
     write_json(run_dir / "metrics.json", result.to_json())
-    data = np.genfromtxt(run_dir / "timeseries.csv", delimiter=",", names=True)
+    data = np.atleast_1d(np.genfromtxt(run_dir / "timeseries.csv", delimiter=",", names=True))
     bus = {"sma": data["sma_m_s2"], "sd": data["sd_m"], "td": data["td_m"],
            "u": data["u_applied_n"]}
     y, n = prediction.y[0], len(data["t_s"])

@@ -315,8 +315,37 @@ class Outcome:
     node: str | None = None
 
 
+class CpuWatch:
+    """Whether a process is running: its state and CPU time from ``/proc/PID/stat``.
+
+    A node that is silent *and* not running (stopped, or blocked without using CPU) is
+    hung; one that is silent but busy is starved (a flood, an overloaded machine) and
+    gets up to :data:`BUSY_SILENCE_S` before it counts as lost.
+    """
+
+    def __init__(self) -> None:
+        self._cpu: dict[int, tuple[int, float]] = {}  # pid -> (CPU ticks, since when)
+
+    def idle_for(self, pid: int, now: float) -> tuple[str, float]:
+        """(state letter, seconds its CPU time has not moved); ('?', 0) if unreadable."""
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            return "?", 0.0
+        state, cpu = fields[0], int(fields[11]) + int(fields[12])  # utime + stime
+        last = self._cpu.get(pid)
+        if last is None or last[0] != cpu:
+            self._cpu[pid] = (cpu, now)
+            return state, 0.0
+        return state, now - last[1]
+
+
+#: A node that is busy but sends no heartbeat for this long is lost too [s].
+BUSY_SILENCE_S = 30.0
+
+
 def _lost(name: str, proc: subprocess.Popen[bytes], progress: Progress,
-          timeout_s: float) -> Outcome | None:
+          timeout_s: float, cpu: CpuWatch | None = None) -> Outcome | None:
     """Outcome for a node that exited badly or whose heartbeat stopped; None if fine."""
     rc, tick = proc.poll(), progress.last_tick(name)
     at = "before its first heartbeat" if tick is None else f"last tick {tick}"
@@ -324,11 +353,21 @@ def _lost(name: str, proc: subprocess.Popen[bytes], progress: Progress,
         return Outcome("lost", f"node {name} died of {signal.Signals(-rc).name} ({at})", name)
     if rc not in (None, 0):
         return Outcome("failed", f"node {name} exited with status {rc} ({at})", name)
-    silent = progress.silent_for(name)
-    if rc is None and silent > timeout_s and progress.tick < progress.n:  # (then: exiting)
-        return Outcome("lost", f"node {name} is alive but silent: no heartbeat for "
-                       f"{silent:.1f} s ({at}; stopped or hung)", name)
-    return None
+    now = time.monotonic()
+    silent = progress.silent_for(name, now)
+    if rc is not None or silent <= timeout_s or progress.tick >= progress.n:  # (exiting)
+        return None
+    state, idle = ("?", math.inf) if cpu is None else cpu.idle_for(proc.pid, now)
+    if state in ("T", "t"):
+        why = "stopped"
+    elif idle > timeout_s:
+        why = "hung: no CPU time either"
+    elif silent > BUSY_SILENCE_S:
+        why = "busy but not heard"
+    else:
+        return None  # starved, still working: a flood or an overloaded machine
+    return Outcome("lost", f"node {name} is alive but silent: no heartbeat for "
+                   f"{silent:.1f} s ({at}; {why})", name)
 
 
 def watch(procs: dict[str, subprocess.Popen[bytes]], progress: Progress,
@@ -343,13 +382,14 @@ def watch(procs: dict[str, subprocess.Popen[bytes]], progress: Progress,
     """
     tty = out.isatty()
     last, shown, width = -math.inf, "", 0
+    cpu = CpuWatch()
     while any(p.poll() is None for p in procs.values()):
         if interrupted():
             return Outcome("interrupted", "interrupted (SIGINT or SIGTERM)")
         for name, proc in list(procs.items()):
             if name == "plant" and proc.poll() == 0:
                 continue  # the plant finishes first; the others follow it
-            bad = _lost(name, proc, progress, heartbeat_timeout_s)
+            bad = _lost(name, proc, progress, heartbeat_timeout_s, cpu)
             if bad is None:
                 continue
             out.write(("\n" if tty else "") + f"netsusp: {bad.why}\n")

@@ -17,12 +17,17 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import secrets
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from netsusp_core.protocol.secoc import new_key_file  # noqa: E402
+
 DATA = ROOT / "tests" / "data" / "scenarios_valid"
 LOCKSTEP = DATA / "fd_faults.toml"  # CAN FD: room for the MAC (docs/security.md)
 REALTIME = DATA / "fd_realtime_flood.toml"
@@ -77,7 +82,8 @@ def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
         bus = ["--interface", UDP["interface"], "--channel", UDP["channel"], "--bus-kwargs",
                UDP["bus_kwargs"]]
     attacker = None
-    if kind is not None and _wait_ticking(out / run_id, proc):
+    # on the bus before the loop starts (it waits for SYNCs); a flood once it ticks
+    if kind is not None and (not kind.startswith("flood") or _wait_ticking(out / run_id, proc)):
         cmd = [*prefix, sys.executable, str(ROOT / "tests" / "attacker.py"), kind, *bus, "--fd",
                "--out", str(out / f"{kind}.sent.json")]
         if kind.startswith("flood"):
@@ -124,8 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     keys = a.out / "hil.keys.json"  # one key file for every run, as on a HIL rig
-    subprocess.run([sys.executable, "-m", "netsusp_core.cli", "keygen", "--out", str(keys),
-                    "--force"], check=True, cwd=ROOT, capture_output=True)
+    new_key_file(keys, secrets.token_bytes, force=True)  # as `netsusp keygen` does
     summary: dict[str, object] = {"transport": a.transport}
     summary["clean"] = attacked_run(a.out, None, LOCKSTEP, a.transport, "--keys", str(keys))
     for kind in a.only:

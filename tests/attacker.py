@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -87,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     codec = Codec(default_dbc_path("fd" if a.fd else "classic"))
     rng = np.random.default_rng(a.seed)
     sent: dict[str, int] = {}
@@ -105,14 +107,18 @@ def main(argv: list[str] | None = None) -> int:
                 _send(bus, frame, sent, "random")
                 time.sleep(0.002)
         elif a.kind in ("no_key", "bitflip", "control"):
+            genuine = {codec.frame_id(n) for n in codec.spec.messages}
+            mine: set[tuple[int, bytes]] = set()  # what it sent: never flipped again
             for tick, msg in _sync_ticks(bus, codec, end):
                 if a.kind == "bitflip" and tick is None:
                     data = bytearray(msg.data)
-                    if not data:
+                    if (not data or msg.arbitration_id not in genuine
+                            or (msg.arbitration_id, bytes(data)) in mine):
                         continue
                     for _ in range(int(rng.integers(1, 3))):
                         bit = int(rng.integers(0, 8 * len(data)))
                         data[bit // 8] ^= 1 << (bit % 8)
+                    mine.add((msg.arbitration_id, bytes(data)))
                     _send(bus, can.Message(arbitration_id=msg.arbitration_id, data=data,
                                            is_extended_id=False, is_fd=msg.is_fd,
                                            bitrate_switch=msg.bitrate_switch), sent, "bitflip")

@@ -1,4 +1,4 @@
-"""``netsusp`` command line: tables, simulate, design.
+"""``netsusp`` command line: tables, simulate, design, keygen.
 
 With :mod:`netsusp_core.plots` and :mod:`netsusp_core.files` this is the I/O shell of
 netsusp_core: it prints, writes files and shows progress; everything it computes
@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import secrets
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NoReturn, TextIO
@@ -279,6 +280,20 @@ def _cmd_design(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Where ``netsusp keygen`` writes when not told (``keys/`` is git-ignored).
+DEFAULT_KEY_FILE = Path("keys") / "netsusp.keys.json"
+#: Key material for ``keygen``: the operating system's CSPRNG (a test substitutes its own).
+KEY_SOURCE: Callable[[int], bytes] = secrets.token_bytes
+
+
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from netsusp_core.protocol.secoc import new_key_file  # cantools, cryptography: only here
+
+    path = new_key_file(args.out, KEY_SOURCE, force=args.force)
+    print(path)
+    return 0
+
+
 def _add_system_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="a scenario TOML file (instead of the flags below)")
     p.add_argument("--road", help="ISO 8608 class A..H or G_d(Omega_0) in m^3 (default B)")
@@ -327,6 +342,12 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("design", help="print gains, residuals, R_tilde and spectral radii")
     _add_system_flags(g)
     g.set_defaults(func=_cmd_design)
+    k = sub.add_parser("keygen", help="a key file for authenticated CAN FD runs (docs/security.md)")
+    k.add_argument("--out", type=Path, default=DEFAULT_KEY_FILE,
+                   help=f"where to write it, mode 0600 (default {DEFAULT_KEY_FILE})")
+    k.add_argument("--force", action="store_true",
+                   help="replace an existing key file (every node then needs the new one)")
+    k.set_defaults(func=_cmd_keygen)
     return parser
 
 

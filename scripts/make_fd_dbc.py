@@ -31,8 +31,7 @@ from typing import Any
 
 import cantools
 from cantools.database.can import Message, Signal
-from cantools.database.can.formats.dbc import DbcAttribute, DbcAttributeDefinition
-from cantools.database.can.formats.dbc import DbcSpecifics
+from cantools.database.can.formats.dbc import DbcAttribute, DbcAttributeDefinition, DbcSpecifics
 
 ROOT = Path(__file__).resolve().parent.parent
 CLASSIC = ROOT / "dbc" / "netsusp.dbc"

@@ -241,7 +241,7 @@ class Codec:
                                 f"authenticated (SecOCProfile CMAC32); not: {', '.join(plain)}")
         node = security.node_name
         self._signer = node.upper()
-        for name in {node, *verified_signers(self.spec, node)}:
+        for name in sorted({node, *verified_signers(self.spec, node)}):
             try:
                 self._macs[name.upper()] = Authenticator(security.keyring.key(name))
             except SecurityError as exc:

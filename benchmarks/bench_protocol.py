@@ -4,6 +4,8 @@ Figures are medians over ``repeats`` runs of ``number`` operations, in microseco
 The tick figures set the codec against the work of a whole lockstep tick: the frames
 one tick puts on the bus (each encoded by its sender and decoded by its receiver) and
 the time of a tick of the four nodes in one process on python-can's virtual bus.
+The SecOC rows time one CAN FD ACTUATOR_CMD encoded and decoded with and without
+authentication (AES-CMAC/32 with ``cryptography``), and the MAC alone.
 
     .venv/bin/python -m benchmarks.bench_protocol
 """
@@ -22,12 +24,15 @@ from netsusp_core.protocol import (
     Codec,
     FaultChannel,
     FaultStats,
+    KeyRing,
     PlantTruth,
     SampleAssembler,
+    Security,
     SensorSample,
     SyncRecord,
     default_dbc_path,
 )
+from netsusp_core.protocol.secoc import Authenticator
 from netsusp_core.scenario import load_scenario
 
 __all__ = ["run"]
@@ -104,6 +109,49 @@ def _codec_figures(repeats: int, number: int) -> dict[str, float]:
     }
 
 
+def _secoc_figures(repeats: int, number: int) -> dict[str, float]:
+    """One CAN FD ACTUATOR_CMD: encode (sign) and decode (verify, freshness checked) with
+    and without authentication, and the truncated AES-CMAC of one frame alone."""
+    fd = default_dbc_path("fd")
+    keys = {n: bytes([i]) * 16 for i, n in enumerate(("plant", "sensor", "controller",
+                                                       "injector"))}  # made up
+    secure = {n: Security(KeyRing.for_node(1, keys, n), n) for n in ("plant", "controller")}
+    out: dict[str, float] = {}
+    for label, sec in (("unauthenticated", None), ("authenticated", secure)):
+        sender = Codec(fd, sec["controller"] if sec else None)
+        frames = [sender.encode(ActuatorCommand(k, 12.5), identity="rx")[0]
+                  for k in range(repeats * number + min(number, 50))]
+        stream = iter(frames)  # each frame once: fresh for the anti-replay window
+        receiver = Codec(fd, sec["plant"] if sec else None)
+
+        def encode(n: int, codec: Codec = sender) -> None:
+            for k in range(n):
+                codec.encode(ActuatorCommand(k, 12.5))
+
+        def decode(n: int, codec: Codec = receiver, frames: object = stream) -> None:
+            for _ in range(n):
+                result = codec.decode(next(frames))  # type: ignore[call-overload]
+                assert result.ok, result.detail
+
+        out[f"encode, one CAN FD ACTUATOR_CMD, {label} [us]"] = _median_us(encode, repeats,
+                                                                           number)
+        out[f"decode + check, one CAN FD ACTUATOR_CMD, {label} [us]"] = _median_us(
+            decode, repeats, number)
+    mac, pdu = Authenticator(keys["controller"]), bytes(8)
+
+    def sign(n: int) -> None:
+        for k in range(n):
+            mac.mac(0x021, pdu, 1, k)
+
+    out["AES-CMAC/32 of one 16-byte frame alone (cryptography) [us]"] = _median_us(
+        sign, repeats, number)
+    for what in ("encode", "decode + check"):
+        out[f"SecOC cost per frame, {what} [us]"] = (
+            out[f"{what}, one CAN FD ACTUATOR_CMD, authenticated [us]"]
+            - out[f"{what}, one CAN FD ACTUATOR_CMD, unauthenticated [us]"])
+    return out
+
+
 def _tick_figures(repeats: int) -> dict[str, float]:
     from netsusp_nodes.clocks import LockstepClock
     from netsusp_nodes.network import run_in_process
@@ -128,6 +176,7 @@ def _tick_figures(repeats: int) -> dict[str, float]:
 def run(repeats: int = 7, number: int = 2000) -> dict[str, float]:
     """Codec figures and, in the same run, the lockstep tick they are part of."""
     out = _codec_figures(repeats, number)
+    out |= _secoc_figures(repeats, number)
     out |= _tick_figures(repeats)
     codec = out["codec work of one lockstep tick, classic, every frame encoded and decoded once"
                 " [us]"]

@@ -7,7 +7,8 @@
 classic CAN at 125 k .. 1 Mbit/s and CAN FD at 500 k / 2 M and 1 M / 4 Mbit/s, one bus
 or the injector as a gateway (netsusp_core.protocol.busload); (b) the worst-case
 response times (Davis et al. 2007, netsusp_core.protocol.timing) of the 1 kHz CAN FD
-configurations and of classic CAN at T = 10 ms on 500 kbit/s.  The doc quotes these
+configurations (every FD frame with its 8-byte SecOC trailer) and of classic CAN at
+T = 10 ms on 500 kbit/s.  The doc quotes these
 tables verbatim; ``--check`` exits 1 if docs/protocol.md lacks one of them
 (tests/test_protocol_busload.py runs it).
 """
@@ -50,6 +51,8 @@ RTA_CASES: tuple[tuple[str, Format, float, int, int | None, Topology], ...] = (
      2_000_000, "gateway"),
     ("CAN FD, 500 kbit/s / 2 Mbit/s, T = 1 ms, one bus", "fd", 1e-3, 500_000, 2_000_000,
      "single"),
+    ("CAN FD, 1 Mbit/s / 4 Mbit/s, T = 1 ms, injector as gateway", "fd", 1e-3, 1_000_000,
+     4_000_000, "gateway"),
     ("Classic CAN, 500 kbit/s, T = 10 ms, one bus", "classic", 1e-2, 500_000, None, "single"),
 )
 

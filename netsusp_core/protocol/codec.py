@@ -191,6 +191,13 @@ class Codec:
     (the injector) holds no other node's key: it reads their frames without verifying
     them (``DecodeResult.authenticated`` False) and forwards them unchanged.
 
+    Parameters
+    ----------
+    dbc_path : path, optional
+        The DBC (default: the classic one shipped with netsusp).
+    security : Security, optional
+        Sign and verify (CAN FD only: ProtocolError with a classic DBC).
+
     Examples
     --------
     >>> codec = Codec()

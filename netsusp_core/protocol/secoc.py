@@ -317,10 +317,20 @@ class KeyRing:
 
 @dataclass(frozen=True)
 class Security:
-    """What a :class:`~netsusp_core.protocol.Codec` needs to authenticate: the node's
-    key ring, which node it is (it signs as that node), the trip counter (None: the key
-    ring's) and its boot counter within the trip (0 .. 15; a node restarted within a run
-    uses its last boot + 1, so its receivers reset their freshness state for it)."""
+    """What a :class:`~netsusp_core.protocol.Codec` needs to authenticate.
+
+    Parameters
+    ----------
+    keyring : KeyRing
+        The node's keys (:meth:`KeyRing.load`); it must hold the node's own.
+    node : str or NodeId
+        Which node the codec is: it signs as that node (``plant`` ... ``injector``).
+    trip : int, optional
+        The run's trip counter, 0 .. 2**32 - 1 (default: the key ring's).
+    boot : int
+        The node's boot counter within the trip, 0 .. 15: a node restarted within a run
+        uses its last boot + 1, so its receivers reset their freshness state for it.
+    """
 
     keyring: KeyRing
     node: str | NodeId

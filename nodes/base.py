@@ -162,6 +162,8 @@ class Node:
         self.interrupted = False
         #: NODE_STATUS_PLANT said tick N: the run is over (for the nodes that listen to it).
         self.plant_finished = False
+        #: The same, read without verifying it (the forwarder holds no plant key).
+        self.plant_said_finished = False
         status = self.codec.spec.message(f"NODE_STATUS_{self.node_id.name}")
         self.status_period_s = (status.cycle_time_ms or 100) / 1000.0  # the DBC's (100 ms)
         self.buses = (bus, *buses)
@@ -290,7 +292,11 @@ class Node:
         result = self.codec.decode(msg, reference_tick=self.tick)
         record = result.record
         if isinstance(record, NodeStatus) and record.node is NodeId.PLANT:
-            self.plant_finished |= record.tick >= self.n_ticks
+            # only the plant's own word ends a run: a forwarder reads it unverified
+            # (result.authenticated False) and waits for its channels instead
+            finished = record.tick >= self.n_ticks
+            self.plant_said_finished |= finished
+            self.plant_finished |= finished and result.authenticated is not False
         if record is not None:
             self.on_record(record, result, msg)
         else:

@@ -13,6 +13,10 @@ from netsusp_core.plant import DiscretePlant, discretise
 from netsusp_core.road import Exosystem, RoadParameters, exosystem
 
 pytest_plugins = ["pytester"]
+# tests/data/*/make_*.py write the test data when run by hand; importing them (the
+# doctest collection does) would rewrite the files under test.  The session scripts and
+# the attacker are processes the tests start, not tests.
+collect_ignore_glob = ["data/*", "socketcan_session.py", "attack_session.py", "attacker.py"]
 
 DATA = Path(__file__).parent / "data"
 ROOT = Path(__file__).parent.parent

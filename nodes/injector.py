@@ -5,6 +5,12 @@ Each packet's fate (dropped, delayed, a bit flipped, duplicated) is netsusp_core
 :class:`~netsusp_core.channels.Forwarder` over the offline simulator's fates.  FAULT_STATS
 says what was done; in lockstep one per channel and tick ends that phase (docs/nodes.md).
 
+A frame that passed the codec but whose stamp no sender can have made -- outside the run,
+or beyond the last SYNC the plant sent (a sample or a command of tick k follows SYNC(k) on
+the bus) -- is not offered to the network: it would move a channel's phase ahead of the
+plant (in lockstep, FAULT_STATS barriers for ticks not run yet).  It is counted as
+``STAMP_OUT_OF_RUN`` among the report's rejections.
+
     netsusp-injector --scenario scenarios/table2_a.toml -c vcan0 [--gateway-channel vcan1]
 """
 
@@ -26,6 +32,7 @@ from netsusp_core.protocol import (
     Record,
     SamplePart,
     SensorSample,
+    SyncRecord,
 )
 
 from .base import Node, NodeReport
@@ -37,6 +44,8 @@ CHANNELS = ((FaultChannel.SENSOR_TO_CONTROLLER, SensorSample, "sensor_to_control
 #: Gateway mode: bridged unchanged to the controller's side, and to the plant's side.
 TO_CONTROLLER_SIDE = ("SYNC", "NODE_STATUS_PLANT", "NODE_STATUS_SENSOR")
 TO_PLANT_SIDE = ("NODE_STATUS_CONTROLLER",)
+#: The report's rejection of a decoded packet frame whose stamp no sender can have made.
+STAMP_OUT_OF_RUN = "STAMP_OUT_OF_RUN"
 
 
 @dataclass
@@ -86,6 +95,10 @@ class InjectorNode(Node):
         self.jitter_rng = stream_rng(sc.seed, "realtime_jitter")
         self.stats_period_s = (self.codec.spec.message("FAULT_STATS").cycle_time_ms or 1000) / 1e3
         self.state = NodeState.RUNNING
+        #: The highest tick of a SYNC seen: no genuine packet is stamped beyond it.
+        self.last_sync = 0
+        #: Packet frames decoded but not offered: stamp outside [0, N) or beyond last_sync.
+        self.out_of_run = 0
 
     def reads(self) -> tuple[str, ...]:
         return (*(m for _, kind, _ in CHANNELS for m in self.codec.messages(kind)), *self.listens)
@@ -97,16 +110,24 @@ class InjectorNode(Node):
                 self.send([msg], self.controller_bus)
             elif result.message in TO_PLANT_SIDE and self.rx_bus is self.controller_bus:
                 self.send([msg], self.bus)
+        if isinstance(record, SyncRecord):
+            self.last_sync = max(self.last_sync, record.tick)
+        if not isinstance(record, SamplePart | ActuatorCommand):
+            return
         for ch in self.channels:
-            if isinstance(record, SamplePart | ActuatorCommand) and result.message in ch.messages:
-                self._offer(ch, record.stamp, msg)
-                if result.message == ch.messages[-1]:  # a packet's frames come in order
-                    ch.done = max(ch.done, record.stamp)
-                    self.tick = max(self.tick, self.channels[-1].done)
+            if result.message not in ch.messages:
+                continue
+            stamp = record.stamp
+            frame = self.codec.forward(msg)  # None only for a frame the codec let through
+            if not 0 <= stamp <= min(self.last_sync, self.n_ticks - 1) or frame is None:
+                self.out_of_run += 1  # no sender made it: counted, never forwarded
+                return
+            self._offer(ch, stamp, msg, frame)
+            if result.message == ch.messages[-1]:  # a packet's frames come in order
+                ch.done = max(ch.done, stamp)
+                self.tick = max(self.tick, self.channels[-1].done)
 
-    def _offer(self, ch: Channel, stamp: int, msg: can.Message) -> None:
-        frame = self.codec.forward(msg)
-        assert frame is not None  # a TX identity: by the filters and the message check
+    def _offer(self, ch: Channel, stamp: int, msg: can.Message, frame: can.Message) -> None:
         if ch.jitter[0] != stamp:  # a packet's frames come one after the other
             ch.jitter = (stamp, float(self.jitter_rng.uniform(0.0, ch.jitter_s)))
         jitter, m = ch.jitter[1], ch.forwarder.fate.delay_bound_samples
@@ -139,6 +160,13 @@ class InjectorNode(Node):
         for ch in self.channels:  # frames delayed past the end: deliver them (late)
             self.send(ch.forwarder.due(float("inf")), ch.out)
             self._broadcast(ch)
+
+    def common_report(self) -> dict[str, Any]:
+        """The base report, its rejections with the packet frames not offered."""
+        common = super().common_report()
+        if self.out_of_run:
+            common["rejected"][STAMP_OUT_OF_RUN] = self.out_of_run
+        return common
 
     def report(self) -> InjectorReport:
         return InjectorReport(**self.common_report(), channels={

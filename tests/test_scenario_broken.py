@@ -1,8 +1,9 @@
 """The corpus of broken scenario files: each is refused with one ScenarioError naming its key.
 
-Every file in ``tests/data/scenarios/broken/`` starts with ``# expect: <key>``: the dotted
-scenario key (or ``scenario`` for the file as a whole) that the message must name first,
-right after the file's path: ``<path>: <key>: ...``.
+Every file in ``tests/data/scenarios/broken/`` -- and the two in ``tests/data/scenarios/``
+that other tests name by that path -- starts with ``# expect: <key>``: the dotted scenario
+key (or ``scenario`` for the file as a whole) that the message must name first, right
+after the file's path: ``<path>: <key>: ...``.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ import pytest
 from netsusp_core.errors import ScenarioError
 from netsusp_core.scenario import load_scenario
 
-BROKEN = Path(__file__).parent / "data" / "scenarios" / "broken"
-FILES = sorted(BROKEN.glob("*.toml"))
+DATA = Path(__file__).parent / "data" / "scenarios"
+BROKEN = DATA / "broken"
+FILES = sorted([*BROKEN.glob("*.toml"), *DATA.glob("*.toml")])
 
 
 def expected_key(path: Path) -> str:
@@ -35,3 +37,7 @@ def test_refused_naming_the_key(path: Path) -> None:
     message = str(info.value)
     assert message.startswith(f"{path}: {key}:"), message
     assert "\n" not in message and isinstance(info.value, ValueError)
+
+
+def test_the_corpus_is_large_enough() -> None:
+    assert len(FILES) >= 150

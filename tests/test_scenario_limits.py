@@ -28,7 +28,7 @@ DATA = Path(__file__).parent / "data" / "scenarios"
 
 
 def test_an_empty_file_is_refused() -> None:
-    path = DATA / "empty.toml"
+    path = DATA / "empty" / "empty.toml"
     assert path.stat().st_size == 0
     with pytest.raises(ScenarioError, match=r"empty\.toml: scenario: no keys"):
         load_scenario(path)

@@ -34,12 +34,15 @@ from netsusp_core.metrics import RunningRms
 from netsusp_core.protocol import (
     Codec,
     FaultStats,
+    KeyRing,
     NodeId,
     NodeState,
     NodeStatus,
     PlantTruth,
     SamplePart,
+    Security,
 )
+from netsusp_core.protocol.secoc import read_key_file
 from netsusp_core.scenario import Scenario
 
 __all__ = ["ROOT", "NODES", "HEARTBEAT_TIMEOUT_S", "PARENT_ENV", "die_with_parent",
@@ -160,8 +163,14 @@ class Progress(can.Listener):
     start-up against ``start_estimate_s`` (last run's), the ticks from their rate.
     """
 
-    def __init__(self, scenario: Scenario, start_estimate_s: float | None = None) -> None:
-        self.codec, self.n = Codec(scenario.dbc_path), scenario.n_ticks
+    def __init__(self, scenario: Scenario, start_estimate_s: float | None = None,
+                 keys: str | None = None) -> None:
+        # with the run's keys it verifies what it reads: a forged heartbeat hides nothing
+        security = None
+        if keys:
+            trip, all_keys, _ = read_key_file(keys)
+            security = Security(KeyRing(trip, all_keys), "plant")  # it sends nothing
+        self.codec, self.n = Codec(scenario.dbc_path, security), scenario.n_ticks
         self.tick = 0
         self.faults: dict[int, FaultStats] = {}
         self.rms = RunningRms("sd", "td")
@@ -306,8 +315,37 @@ class Outcome:
     node: str | None = None
 
 
+class CpuWatch:
+    """Whether a process is running: its state and CPU time from ``/proc/PID/stat``.
+
+    A node that is silent *and* not running (stopped, or blocked without using CPU) is
+    hung; one that is silent but busy is starved (a flood, an overloaded machine) and
+    gets up to :data:`BUSY_SILENCE_S` before it counts as lost.
+    """
+
+    def __init__(self) -> None:
+        self._cpu: dict[int, tuple[int, float]] = {}  # pid -> (CPU ticks, since when)
+
+    def idle_for(self, pid: int, now: float) -> tuple[str, float]:
+        """(state letter, seconds its CPU time has not moved); ('?', 0) if unreadable."""
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            return "?", 0.0
+        state, cpu = fields[0], int(fields[11]) + int(fields[12])  # utime + stime
+        last = self._cpu.get(pid)
+        if last is None or last[0] != cpu:
+            self._cpu[pid] = (cpu, now)
+            return state, 0.0
+        return state, now - last[1]
+
+
+#: A node that is busy but sends no heartbeat for this long is lost too [s].
+BUSY_SILENCE_S = 30.0
+
+
 def _lost(name: str, proc: subprocess.Popen[bytes], progress: Progress,
-          timeout_s: float) -> Outcome | None:
+          timeout_s: float, cpu: CpuWatch | None = None) -> Outcome | None:
     """Outcome for a node that exited badly or whose heartbeat stopped; None if fine."""
     rc, tick = proc.poll(), progress.last_tick(name)
     at = "before its first heartbeat" if tick is None else f"last tick {tick}"
@@ -315,11 +353,21 @@ def _lost(name: str, proc: subprocess.Popen[bytes], progress: Progress,
         return Outcome("lost", f"node {name} died of {signal.Signals(-rc).name} ({at})", name)
     if rc not in (None, 0):
         return Outcome("failed", f"node {name} exited with status {rc} ({at})", name)
-    silent = progress.silent_for(name)
-    if rc is None and silent > timeout_s and progress.tick < progress.n:  # (then: exiting)
-        return Outcome("lost", f"node {name} is alive but silent: no heartbeat for "
-                       f"{silent:.1f} s ({at}; stopped or hung)", name)
-    return None
+    now = time.monotonic()
+    silent = progress.silent_for(name, now)
+    if rc is not None or silent <= timeout_s or progress.tick >= progress.n:  # (exiting)
+        return None
+    state, idle = ("?", math.inf) if cpu is None else cpu.idle_for(proc.pid, now)
+    if state in ("T", "t"):
+        why = "stopped"
+    elif idle > timeout_s:
+        why = "hung: no CPU time either"
+    elif silent > BUSY_SILENCE_S:
+        why = "busy but not heard"
+    else:
+        return None  # starved, still working: a flood or an overloaded machine
+    return Outcome("lost", f"node {name} is alive but silent: no heartbeat for "
+                   f"{silent:.1f} s ({at}; {why})", name)
 
 
 def watch(procs: dict[str, subprocess.Popen[bytes]], progress: Progress,
@@ -334,13 +382,14 @@ def watch(procs: dict[str, subprocess.Popen[bytes]], progress: Progress,
     """
     tty = out.isatty()
     last, shown, width = -math.inf, "", 0
+    cpu = CpuWatch()
     while any(p.poll() is None for p in procs.values()):
         if interrupted():
             return Outcome("interrupted", "interrupted (SIGINT or SIGTERM)")
         for name, proc in list(procs.items()):
             if name == "plant" and proc.poll() == 0:
                 continue  # the plant finishes first; the others follow it
-            bad = _lost(name, proc, progress, heartbeat_timeout_s)
+            bad = _lost(name, proc, progress, heartbeat_timeout_s, cpu)
             if bad is None:
                 continue
             out.write(("\n" if tty else "") + f"netsusp: {bad.why}\n")

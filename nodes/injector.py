@@ -99,6 +99,7 @@ class InjectorNode(Node):
         self.last_sync = 0
         #: Packet frames decoded but not offered: stamp outside [0, N) or beyond last_sync.
         self.out_of_run = 0
+        self.last_packet_at = -float("inf")  # when the last packet frame came [s]
 
     def reads(self) -> tuple[str, ...]:
         return (*(m for _, kind, _ in CHANNELS for m in self.codec.messages(kind)), *self.listens)
@@ -123,6 +124,7 @@ class InjectorNode(Node):
                 self.out_of_run += 1  # no sender made it: counted, never forwarded
                 return
             self._offer(ch, stamp, msg, frame)
+            self.last_packet_at = self.clock.now()
             if result.message == ch.messages[-1]:  # a packet's frames come in order
                 ch.done = max(ch.done, stamp)
                 self.tick = max(self.tick, self.channels[-1].done)
@@ -155,6 +157,23 @@ class InjectorNode(Node):
         stats = FaultStats(ch.which, c["dropped"], c["delayed"], c["corrupted"], c["duplicated"])
         for bus in (self.bus, self.controller_bus) if self.controller_bus else (self.bus,):
             self.send([stats], bus)
+
+    @property
+    def done(self) -> bool:
+        """The plant said so (verified, or without security); else both channels are
+        through their last tick: lockstep, its phase flushed; realtime, nothing queued.
+        With SecOC the injector cannot verify the plant's NODE_STATUS (it holds no plant
+        key), so a forged "finished" must not end the network: the channels decide, or --
+        realtime, when the last frames were lost -- the unverified word and 1 s without a
+        packet frame."""
+        if self.plant_finished:
+            return True
+        last = self.n_ticks - 1
+        if self.clock.realtime:
+            if all(ch.done >= last and ch.forwarder.next_due() is None for ch in self.channels):
+                return True
+            return self.plant_said_finished and self.clock.now() - self.last_packet_at > 1.0
+        return all(ch.flushed >= last for ch in self.channels)
 
     def finish(self) -> None:
         for ch in self.channels:  # frames delayed past the end: deliver them (late)

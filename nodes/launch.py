@@ -239,11 +239,11 @@ def run(args: argparse.Namespace) -> int:
     if args.restart and scenario.mode is not Mode.REALTIME:
         raise NetsuspError("--restart: only a realtime run can take a node back (lockstep "
                            "ends cleanly with partial results instead)")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    args.keys = _keys(args, scenario, run_dir)
     if not _inside(tier):
         assert tier is not None
         print(f"netsusp: {why}", flush=True)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        args.keys = _keys(args, scenario, run_dir)
         (run_dir / STOP_FILE).unlink(missing_ok=True)
         rc, inner_started = _wrapped(tier, _inner_argv(args, tier, run_dir), phases, run_dir)
         if rc not in EXIT_OF.values():
@@ -253,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
         return _finish(scenario, run_dir, str(tier), started, phases, inner_started, rc)
     configs = _configs(args, tier, scenario)
     run_dir.mkdir(parents=True, exist_ok=True)
+    args.keys = _keys(args, scenario, run_dir)
     key = "vm" if os.environ.get("NETSUSP_IN_VM") else str(tier or "given")
     outcome = _run_nodes(args, scenario, run_dir, configs, key, phases)
     rc = EXIT_OF[outcome.kind]

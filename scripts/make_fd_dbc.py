@@ -16,7 +16,13 @@ takes every message from it and changes only the framing:
   SECOC_FRESHNESS (boot 4 bits | counter 28 bits) and SECOC_MAC (AES-CMAC truncated to
   32 bits), both big-endian as SecOC serialises them, with ``SecOCProfile`` CMAC32 and
   ``SecOCDataId`` = the CAN ID of the message's TX identity (TX and RX share it, like
-  E2EDataId; docs/security.md).
+  E2EDataId; docs/security.md);
+* a message the fault injector forwards (a TX/RX pair: ACTUATOR_CMD, SENSOR_SAMPLE) also
+  carries SECOC_HOP_MAC after SECOC_MAC, the same CMAC/32 with the link key of its sender
+  and the forwarder (``SecOCProfile`` CMAC32_HOP, a 12-byte trailer).  Its authentic PDU
+  is padded with zero bytes to the next CAN FD length (8 + 12 = 20 bytes, none; 16 + 12 =
+  28 -> 32 bytes, PDU bytes 16..19), so the padding is covered by the E2E CRC and both
+  MACs and the trailer stays the frame's last bytes.
 
 ``--check`` exits 1 if the file on disk differs from what this script writes
 (``tests/test_protocol_dbc.py`` runs it).
@@ -25,6 +31,7 @@ takes every message from it and changes only the framing:
 from __future__ import annotations
 
 import copy
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -43,8 +50,11 @@ MERGES = (
 )
 HEADER = ("E2E_CRC", "E2E_COUNTER", "STAMP")
 TRAILER_BYTES = 8
+HOP_TRAILER_BYTES = 12  # + SECOC_HOP_MAC on the forwarded messages
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 SECOC_PROFILE = DbcAttributeDefinition("SecOCProfile", default_value="NONE", kind="BO_",
-                                       type_name="ENUM", choices=["NONE", "CMAC32"])
+                                       type_name="ENUM", choices=["NONE", "CMAC32",
+                                                                  "CMAC32_HOP"])
 SECOC_DATA_ID = DbcAttributeDefinition("SecOCDataId", default_value=0, kind="BO_",
                                        type_name="INT", minimum=0, maximum=65535)
 FRESHNESS_COMMENT = ("SecOC freshness value, its low 32 bits: boot counter (bits 31..28, "
@@ -58,6 +68,13 @@ MAC_COMMENT = ("SecOC authenticator: the first 32 bits of AES-CMAC (RFC 4493, th
                "bytes before this trailer, E2E-protected) || the full 64-bit freshness value. "
                "Big-endian: the wire bytes are the CMAC's first four in order. docs/security.md. "
                "Integer, exact.")
+HOP_MAC_COMMENT = ("SecOC hop authenticator, for the forwarding node (the fault injector): "
+                   "the first 32 bits of AES-CMAC over the same input as SECOC_MAC with the "
+                   "link key AES-CMAC(sender's key, 'netsusp-link:' || forwarder name, "
+                   "'injector'). The forwarder verifies it on the TX identity (it holds the link "
+                   "key, not the sender's key) and forwards it unchanged; the final receiver "
+                   "verifies SECOC_MAC (and this tag, derivable from the sender's key). "
+                   "Big-endian. docs/security.md. Integer, exact.")
 
 
 def _merged(db: Any, name: str, parts: tuple[str, ...], suffix: str) -> Message:
@@ -88,28 +105,40 @@ def _merged(db: Any, name: str, parts: tuple[str, ...], suffix: str) -> Message:
     return msg
 
 
-def _authenticated(msg: Message, data_id: int) -> Message:
-    """``msg`` with the SecOC trailer after its last byte and the SecOC attributes."""
-    pdu = msg.length
+def _authenticated(msg: Message, data_id: int, hop: bool) -> Message:
+    """``msg`` with the SecOC trailer after its last byte and the SecOC attributes; with
+    ``hop`` the 12-byte trailer (SECOC_HOP_MAC too), the PDU padded with zero bytes to
+    the next CAN FD length."""
+    payload = msg.length
+    trailer_bytes = HOP_TRAILER_BYTES if hop else TRAILER_BYTES
+    pdu = min(n for n in FD_LENGTHS if n >= payload + trailer_bytes) - trailer_bytes
     receivers = sorted({r for s in msg.signals for r in (s.receivers or [])})
+    names = (("SECOC_FRESHNESS", FRESHNESS_COMMENT), ("SECOC_MAC", MAC_COMMENT)) + (
+        (("SECOC_HOP_MAC", HOP_MAC_COMMENT),) if hop else ())
     trailer = [Signal(name, start=8 * (pdu + 4 * i) + 7, length=32, byte_order="big_endian",
                       is_signed=False, minimum=0, maximum=2**32 - 1, unit="", comment=comment,
                       receivers=list(receivers))
-               for i, (name, comment) in enumerate((("SECOC_FRESHNESS", FRESHNESS_COMMENT),
-                                                    ("SECOC_MAC", MAC_COMMENT)))]
+               for i, (name, comment) in enumerate(names)]
     specifics = copy.deepcopy(msg.dbc) if msg.dbc is not None else DbcSpecifics()
-    specifics.attributes["SecOCProfile"] = DbcAttribute(1, SECOC_PROFILE)  # CMAC32
+    specifics.attributes["SecOCProfile"] = DbcAttribute(2 if hop else 1, SECOC_PROFILE)
     specifics.attributes["SecOCDataId"] = DbcAttribute(data_id, SECOC_DATA_ID)
     for sig in msg.signals:  # the E2E CRC covers the authentic PDU only
         if sig.name == "E2E_CRC" and sig.comment:
-            sig.comment = sig.comment.replace(f"payload bytes 1..{pdu - 1}.",
-                                              f"payload bytes 1..{pdu - 1} (the authentic "
-                                              "PDU, not the SecOC trailer).")
-    comment = (f"{msg.comment or ''} SecOC (CAN FD): bytes {pdu}..{pdu + TRAILER_BYTES - 1} "
-               "are SECOC_FRESHNESS and SECOC_MAC, AES-CMAC/32 by the "
-               f"{'logical sender (the TX identity' + chr(39) + 's transmitter)' if msg.name.endswith('_RX') else 'sender'}"
-               f", SecOCDataId 0x{data_id:03X}.").strip()
-    return Message(frame_id=msg.frame_id, name=msg.name, length=pdu + TRAILER_BYTES,
+            sig.comment = re.sub(r"payload bytes 1\.\.\d+( \(the authentic PDU, not the SecOC "
+                                 r"trailer\))?\.", f"payload bytes 1..{pdu - 1} (the authentic "
+                                 "PDU, not the SecOC trailer).", sig.comment)
+    padding = (f" Bytes {payload}..{pdu - 1} are padding to the CAN FD length {pdu + trailer_bytes}"
+               ": 0, in the authentic PDU (covered by the E2E CRC and the MACs)."
+               if pdu > payload else "")
+    signer = ("logical sender, the TX identity's transmitter," if msg.name.endswith("_RX")
+              else "sender")
+    what = ("SECOC_FRESHNESS, SECOC_MAC (AES-CMAC/32 by the " + signer + ") and SECOC_HOP_MAC "
+            "(AES-CMAC/32 with the link key of the sender and the forwarder, the fault "
+            "injector)" if hop else
+            "SECOC_FRESHNESS and SECOC_MAC, AES-CMAC/32 by the " + signer)
+    comment = (f"{msg.comment or ''}{padding} SecOC (CAN FD): bytes {pdu}..{pdu + trailer_bytes - 1}"
+               f" are {what}, SecOCDataId 0x{data_id:03X}.").strip()
+    return Message(frame_id=msg.frame_id, name=msg.name, length=pdu + trailer_bytes,
                    signals=[*msg.signals, *trailer], comment=comment, senders=list(msg.senders),
                    is_fd=True, cycle_time=msg.cycle_time, dbc_specifics=specifics,
                    strict=True)
@@ -131,8 +160,12 @@ def build() -> str:
         fd.is_fd = True
         messages.append(fd)
     by_name = {m.name: m for m in messages}
+    twin = {"_TX": "_RX", "_RX": "_TX"}
+    forwarded = {m.name for m in messages
+                 if m.name[-3:] in twin and m.name[:-3] + twin[m.name[-3:]] in by_name}
     messages = [_authenticated(m, by_name.get(m.name[:-3] + "_TX", m).frame_id
-                               if m.name.endswith("_RX") else m.frame_id) for m in messages]
+                               if m.name.endswith("_RX") else m.frame_id, m.name in forwarded)
+                for m in messages]
     specifics = copy.deepcopy(db.dbc)
     for definition in (SECOC_PROFILE, SECOC_DATA_ID):
         specifics.attribute_definitions[definition.name] = definition

@@ -43,11 +43,15 @@ def test_every_value_signal_keeps_its_classic_layout_but_the_start_bit() -> None
         parts = {"SENSOR_SAMPLE": ("SENSOR_STATE_A", "SENSOR_STATE_B", "ROAD"),
                  "PLANT_TRUTH": ("PLANT_TRUTH_A", "PLANT_TRUTH_B", "PLANT_TRUTH_C")}
         suffix = m.name[len(m.logical):]
-        pdu = m.length - 8  # the SecOC trailer: its own layout, below
-        assert [(s.name, s.start, s.length, s.byte_order) for s in m.signals
-                if s.name.startswith("SECOC_")] == [
+        # the SecOC trailer, its own layout: 12 bytes with the hop tag on the messages the
+        # injector forwards (docs/security.md), else 8
+        hop = m.identity is not None
+        pdu = m.length - (12 if hop else 8)
+        assert sorted((s.name, s.start, s.length, s.byte_order) for s in m.signals
+                      if s.name.startswith("SECOC_")) == sorted([
             ("SECOC_FRESHNESS", 8 * pdu + 7, 32, "big_endian"),
-            ("SECOC_MAC", 8 * (pdu + 4) + 7, 32, "big_endian")], m.name
+            ("SECOC_MAC", 8 * (pdu + 4) + 7, 32, "big_endian"),
+            *([("SECOC_HOP_MAC", 8 * (pdu + 8) + 7, 32, "big_endian")] if hop else [])]), m.name
         for sig in m.signals:
             if sig.name.startswith("SECOC_"):
                 continue
@@ -55,11 +59,12 @@ def test_every_value_signal_keeps_its_classic_layout_but_the_start_bit() -> None
             (twin,) = {s.layout_key()[2:] for c in sources for s in c.signals
                        if s.name == sig.name} or {None}  # one layout but the start bit
             assert sig.layout_key()[2:] == twin, (m.name, sig.name)
-        if m.logical in parts:  # 16 bytes of sample, 8 of trailer
-            assert m.length == 24 and m.frame_id == classic.message(
+        if m.logical in parts:  # 16 bytes of sample (+ 4 of padding if forwarded), the trailer
+            assert m.length == (32 if hop else 24) and m.frame_id == classic.message(
                 parts[m.logical][0] + suffix).frame_id
-        else:
-            assert m.length == classic.message(m.name).length + 8 == 16
+        else:  # ACTUATOR_CMD 8 + 12 = 20; the rest 8 + 8
+            assert m.length == classic.message(m.name).length + (12 if hop else 8) == (
+                20 if hop else 16)
 
 
 @settings(max_examples=60, deadline=None)
@@ -69,7 +74,7 @@ def test_a_sample_is_one_fd_frame_and_decodes_as_in_classic(stamp: int, x: tuple
     sample = SensorSample(stamp, x, v)  # type: ignore[arg-type]
     fd_tx, fd_rx = Codec(FD), Codec(FD)
     (frame,) = fd_tx.encode(sample)
-    assert frame.is_fd and frame.bitrate_switch and frame.dlc == 24
+    assert frame.is_fd and frame.bitrate_switch and frame.dlc == 32  # 16 + 4 padding + 12
     fwd = fd_tx.forward(frame)
     assert fwd is not None and fwd.is_fd
     got = fd_rx.assembler(SensorSample).add_result(fd_rx.decode(fwd, reference_tick=stamp))

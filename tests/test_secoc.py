@@ -36,6 +36,8 @@ from netsusp_core.protocol import (
     aes_cmac,
     authenticator,
     default_dbc_path,
+    forwarded_signers,
+    link_key,
     load_spec,
     verified_signers,
 )
@@ -61,6 +63,14 @@ def cmac32(key: bytes, message: bytes) -> bytes:
     mac = cmac.CMAC(algorithms.AES(key))
     mac.update(message)
     return mac.finalize()[:4]
+
+
+def link(sender: str, forwarder: str = "injector") -> bytes:
+    """The link key as docs/security.md defines it: AES-CMAC(K_sender, "netsusp-link:" ||
+    forwarder), with ``cryptography`` here (not the code under test)."""
+    mac = cmac.CMAC(algorithms.AES(KEYS[sender]))
+    mac.update(b"netsusp-link:" + forwarder.encode())
+    return mac.finalize()
 
 
 def copy(frame: can.Message, data: bytes | bytearray) -> can.Message:
@@ -98,29 +108,104 @@ def test_the_trailer_is_freshness_and_the_truncated_cmac_over_id_pdu_and_full_fv
     frames = [sender.encode(ActuatorCommand(k, 12.5))[0] for k in range(3)]
     spec = load_spec(FD).message("ACTUATOR_CMD_TX")
     data_id = 0x021  # SecOCDataId: the CAN ID of the TX identity (docs/security.md)
-    for counter, frame in enumerate(frames):
-        assert frame.dlc == len(frame.data) == 16 and frame.is_fd
-        pdu, fv32, mac = frame.data[:8], frame.data[8:12], frame.data[12:]
+    for counter, frame in enumerate(frames):  # 8 PDU + 12 trailer: 20, a CAN FD length
+        assert frame.dlc == len(frame.data) == 20 and frame.is_fd
+        pdu, fv32, mac, hop = (frame.data[:8], frame.data[8:12], frame.data[12:16],
+                               frame.data[16:20])
         assert fv32 == (3 << 28 | counter).to_bytes(4, "big")  # boot 3, counter 0, 1, 2
         full_fv = (TRIP << 32 | 3 << 28 | counter).to_bytes(8, "big")
-        assert mac == cmac32(KEYS["controller"], data_id.to_bytes(2, "big") + pdu + full_fv)
+        message = data_id.to_bytes(2, "big") + pdu + full_fv
+        assert mac == cmac32(KEYS["controller"], message)
+        assert hop == cmac32(link("controller"), message)  # the same input, the link key
         assert spec.e2e is not None  # the CRC covers the 8 PDU bytes only
         assert frame.data[0] == p11_crc(spec.e2e.seed, bytes(pdu), 0)
     assert authenticator(KEYS["controller"], data_id, bytes(frames[0].data[:8]), TRIP, 3,
-                         0) == frames[0].data[12:]
+                         0) == frames[0].data[12:16]
+
+
+def test_a_sample_frame_is_32_bytes_its_padding_zero_and_in_the_authentic_pdu() -> None:
+    (frame,) = codec("sensor").encode(SensorSample(4, X, 0.2))
+    spec = load_spec(FD).message("SENSOR_SAMPLE_TX")
+    assert frame.dlc == len(frame.data) == 32  # 16 + 12 = 28 is no CAN FD length: 32
+    assert spec.secoc is not None and spec.secoc.pdu_length == 20
+    assert frame.data[16:20] == bytes(4)  # the padding: zero
+    pdu, fv = bytes(frame.data[:20]), (TRIP << 32).to_bytes(8, "big")  # boot 0, counter 0
+    message = (0x032).to_bytes(2, "big") + pdu + fv
+    assert frame.data[20:24] == bytes(4)
+    assert frame.data[24:28] == cmac32(KEYS["sensor"], message)
+    assert frame.data[28:32] == cmac32(link("sensor"), message)
+    assert spec.e2e is not None and frame.data[0] == p11_crc(spec.e2e.seed, pdu, 0)
+
+
+def _cmac_by_hand(key: bytes, message: bytes) -> bytes:
+    """AES-CMAC written out from RFC 4493 section 2 (subkeys K1, K2, CBC over AES-ECB)."""
+    from cryptography.hazmat.primitives.ciphers import Cipher, modes
+
+    def aes(block: bytes) -> bytes:
+        enc = Cipher(algorithms.AES(key), modes.ECB()).encryptor()
+        return enc.update(block) + enc.finalize()
+
+    def dbl(block: bytes) -> bytes:
+        n = int.from_bytes(block, "big") << 1
+        return ((n & (2**128 - 1)) ^ (0x87 if n >> 128 else 0)).to_bytes(16, "big")
+
+    k1 = dbl(aes(bytes(16)))
+    k2 = dbl(k1)
+    blocks = [message[i:i + 16] for i in range(0, max(len(message), 1), 16)]
+    last = blocks[-1]
+    if len(last) == 16 and message:
+        last = bytes(a ^ b for a, b in zip(last, k1, strict=True))
+    else:
+        padded = last + b"\x80" + bytes(15 - len(last))
+        last = bytes(a ^ b for a, b in zip(padded, k2, strict=True))
+    x = bytes(16)
+    for block in [*blocks[:-1], last]:
+        x = aes(bytes(a ^ b for a, b in zip(x, block, strict=True)))
+    return x
+
+
+def test_the_link_key_is_the_cmac_of_label_and_forwarder_under_the_senders_key() -> None:
+    # the hand-written CMAC first reproduces RFC 4493's four examples ...
+    for length, tag in ((0, "bb1d6929e95937287fa37d129b756746"),
+                        (16, "070a16b46b4d4144f79bdd9dd04a287c"),
+                        (40, "dfa66747de9ae63030ca32611497c827"),
+                        (64, "51f0bebf7e3b9d92fc49741779363cfe")):
+        assert _cmac_by_hand(RFC4493_KEY, RFC4493_M[:length]).hex() == tag
+    # ... then gives the link key of the RFC key towards the injector: 21 bytes,
+    # "netsusp-link:injector", two blocks, the second padded (K2)
+    label = b"netsusp-link:injector"
+    assert len(label) == 21
+    expected = _cmac_by_hand(RFC4493_KEY, label)
+    assert expected.hex() == "bb34e64cc3c822102ee19d7b767f2f7c"
+    assert link_key(RFC4493_KEY, "injector") == expected
+    assert link_key(RFC4493_KEY, NodeId.INJECTOR) == expected
+    assert link_key(KEYS["sensor"], "injector") == link("sensor")
+    assert link_key(KEYS["sensor"], "plant") != link("sensor")  # per forwarder
+    with pytest.raises(SecurityError, match="node 'gateway' is not one of"):
+        link_key(RFC4493_KEY, "gateway")
 
 
 def test_the_dbc_declares_data_ids_signers_and_receivers() -> None:
     spec = load_spec(FD)
     assert spec.is_authenticated and spec.forwarders == {"INJECTOR"}
+    hop = {"ACTUATOR_CMD_TX", "ACTUATOR_CMD_RX", "SENSOR_SAMPLE_TX", "SENSOR_SAMPLE_RX"}
     for m in spec.messages.values():
-        assert m.secoc is not None and m.secoc.pdu_length == m.length - 8
+        assert m.secoc is not None
+        trailer = 12 if m.name in hop else 8
+        assert m.secoc.pdu_length == m.length - trailer and m.secoc.trailer_bytes == trailer
+        assert m.secoc.forwarder == ("INJECTOR" if m.name in hop else "")
+        assert m.length in FD_LENGTHS
         partner = spec.partner(m)
         tx = partner if m.identity is Identity.RX and partner is not None else m
         assert m.secoc.data_id == tx.frame_id and m.secoc.signer == tx.senders[0]
+    assert {n: spec.message(n).length for n in sorted(hop)} == {
+        "ACTUATOR_CMD_RX": 20, "ACTUATOR_CMD_TX": 20, "SENSOR_SAMPLE_RX": 32,
+        "SENSOR_SAMPLE_TX": 32}
     assert spec.message("ACTUATOR_CMD_RX").secoc.signer == "CONTROLLER"  # type: ignore[union-attr]
     assert spec.message("SENSOR_SAMPLE_RX").secoc.signer == "SENSOR"  # type: ignore[union-attr]
     assert verified_signers(spec, "injector") == frozenset()  # the network: no keys
+    assert forwarded_signers(spec, "injector") == {"sensor", "controller"}  # link keys
+    assert forwarded_signers(spec, "plant") == frozenset()
     assert verified_signers(spec, "plant") == {"controller", "sensor", "injector"}
 
 
@@ -144,10 +229,13 @@ def test_every_fd_message_round_trips_authenticated() -> None:
     for sender, record, receiver, forwarded in cases:
         (frame,) = sender.encode(record)  # type: ignore[arg-type]
         if forwarded:
-            read = injector.decode(frame)  # the injector reads without verifying ...
-            assert read.ok and read.authenticated is False
+            read = injector.decode(frame)  # the injector verifies the hop tag ...
+            assert read.ok and read.authenticated is True, read.detail
             frame = injector.forward(frame)  # ... and forwards the trailer unchanged
             assert frame is not None
+        elif sender is not injector:
+            read = injector.decode(frame)  # a heartbeat, SYNC: read, not verified
+            assert read.ok and read.authenticated is False
         result = receiver.decode(frame, reference_tick=5)
         assert result.ok and result.authenticated is True, result.detail
         got = result.record
@@ -161,7 +249,8 @@ def test_every_fd_message_round_trips_authenticated() -> None:
 def test_without_security_the_trailer_is_zero_and_not_checked() -> None:
     plain = Codec(FD)
     (frame,) = plain.encode(ActuatorCommand(1, 2.0))
-    assert frame.data[8:] == bytes(8)
+    assert frame.data[8:] == bytes(12)  # freshness, MAC, hop MAC
+    assert plain.encode(SensorSample(1, X, 0.0))[0].data[16:] == bytes(16)  # + padding
     assert Codec(FD).decode(frame).ok  # today's behaviour: nothing checks the trailer
     result = codec("plant").decode(plain.forward(frame))  # type: ignore[arg-type]
     assert result.reason is Rejection.BAD_MAC
@@ -172,31 +261,52 @@ def test_without_security_the_trailer_is_zero_and_not_checked() -> None:
 # -- forgery, tampering, wrong keys -------------------------------------------------------------
 
 @pytest.mark.parametrize("name", ["SYNC", "ACTUATOR_CMD_RX", "SENSOR_SAMPLE_RX",
-                                  "PLANT_TRUTH", "NODE_STATUS_SENSOR", "FAULT_STATS"])
+                                  "ACTUATOR_CMD_TX", "SENSOR_SAMPLE_TX", "PLANT_TRUTH",
+                                  "NODE_STATUS_SENSOR", "FAULT_STATS"])
 def test_every_single_bit_flip_is_rejected(name: str) -> None:
-    senders = {"SYNC": "plant", "ACTUATOR_CMD_RX": "controller", "SENSOR_SAMPLE_RX": "sensor",
+    logical = name.removesuffix("_RX").removesuffix("_TX")
+    senders = {"SYNC": "plant", "ACTUATOR_CMD": "controller", "SENSOR_SAMPLE": "sensor",
                "PLANT_TRUTH": "plant", "NODE_STATUS_SENSOR": "sensor", "FAULT_STATS": "injector"}
-    receiver_of = {"PLANT_TRUTH": "sensor", "SENSOR_SAMPLE_RX": "controller"}
+    # the TX identities at the injector: it verifies their hop tags with the link keys
+    receiver_of = {"PLANT_TRUTH": "sensor", "SENSOR_SAMPLE_RX": "controller",
+                   "ACTUATOR_CMD_TX": "injector", "SENSOR_SAMPLE_TX": "injector"}
     record: object = {
-        "SYNC": SyncRecord(9, 1000), "ACTUATOR_CMD_RX": ActuatorCommand(9, 3.5),
-        "SENSOR_SAMPLE_RX": SensorSample(9, X, 0.1), "PLANT_TRUTH": PlantTruth(9, X, 0.1),
+        "SYNC": SyncRecord(9, 1000), "ACTUATOR_CMD": ActuatorCommand(9, 3.5),
+        "SENSOR_SAMPLE": SensorSample(9, X, 0.1), "PLANT_TRUTH": PlantTruth(9, X, 0.1),
         "NODE_STATUS_SENSOR": NodeStatus(NodeId.SENSOR, NodeState.RUNNING, 9),
-        "FAULT_STATS": FaultStats(FaultChannel.CONTROLLER_TO_ACTUATOR, 1)}[name]
+        "FAULT_STATS": FaultStats(FaultChannel.CONTROLLER_TO_ACTUATOR, 1)}[logical]
     identity = "rx" if name.endswith("_RX") else "tx"
-    (frame,) = codec(senders[name]).encode(record, identity=identity)  # type: ignore[arg-type]
-    receiver = codec(receiver_of.get(name, "plant" if senders[name] != "plant" else "controller"))
-    pdu = len(frame.data) - 8
+    sender = senders[logical]
+    (frame,) = codec(sender).encode(record, identity=identity)  # type: ignore[arg-type]
+    receiver = codec(receiver_of.get(name, "plant" if sender != "plant" else "controller"))
+    secoc = load_spec(FD).message(name).secoc
+    assert secoc is not None
+    pdu = len(frame.data) - secoc.trailer_bytes  # padding included: the CRC covers it
+    forwarder = receiver_of.get(name) == "injector"
+    final = codec({"ACTUATOR_CMD": "plant", "SENSOR_SAMPLE": "controller"}.get(logical, "plant"))
+    mac_bits = range(8 * secoc.mac_byte, 8 * secoc.mac_byte + 32)
     for bit in range(8 * len(frame.data)):
         data = bytearray(frame.data)
         data[bit // 8] ^= 1 << (bit % 8)
+        if forwarder and bit in mac_bits:
+            # SECOC_MAC is the one thing the injector cannot check (no sender's key): it
+            # reads the frame as genuine, forwards it, and the final receiver rejects it.
+            assert receiver.decode(copy(frame, data), check=False).ok, bit
+            out = receiver.forward(copy(frame, data))
+            assert out is not None
+            r = final.decode(out)
+            assert r.reason is Rejection.BAD_MAC and "SECOC_MAC" in r.detail, (bit, r.detail)
+            continue
         r = receiver.decode(copy(frame, data))
         assert not r.ok, bit
         protected = load_spec(FD).message(name).e2e is not None
         expected = Rejection.E2E_ERROR if protected and bit < 8 * pdu else Rejection.BAD_MAC
         assert r.reason is expected, (bit, r.detail)
-    assert receiver.decode(frame).ok  # no rejected frame changed the freshness state
+    result = receiver.decode(frame)  # no rejected frame changed the freshness state
+    assert result.ok and result.authenticated is True
+    checked = 8 * len(frame.data) - (len(mac_bits) if forwarder else 0)
     assert receiver.rejected.get(Rejection.BAD_MAC, 0) + receiver.rejected.get(
-        Rejection.E2E_ERROR, 0) == 8 * len(frame.data)
+        Rejection.E2E_ERROR, 0) == checked
 
 
 def test_a_wrong_key_or_another_trip_is_bad_mac_and_counts_no_e2e_error() -> None:
@@ -234,8 +344,19 @@ def test_the_injector_cannot_make_a_frame_the_plant_accepts_as_the_controllers()
     plain = Codec(FD).encode(ActuatorCommand(1, 5000.0), identity="rx")[0]
     data = bytearray(plain.data)
     data[8:12] = (5).to_bytes(4, "big")
-    data[12:] = authenticator(KEYS["injector"], 0x021, bytes(data[:8]), TRIP, 0, 5)
+    data[12:16] = authenticator(KEYS["injector"], 0x021, bytes(data[:8]), TRIP, 0, 5)
     assert plant.decode(copy(plain, data)).reason is Rejection.BAD_MAC
+    # It holds the controller's link key, so it can make a valid hop tag -- but not the
+    # SECOC_MAC: whatever it puts there, the plant rejects it.
+    ring = KeyRing.for_node(TRIP, KEYS, "injector")
+    data[16:20] = authenticator(ring.link_key("controller", "injector"), 0x021,
+                                bytes(data[:8]), TRIP, 0, 5)
+    assert data[16:20] == cmac32(link("controller"), (0x021).to_bytes(2, "big") + data[:8]
+                                 + (TRIP << 32 | 5).to_bytes(8, "big"))
+    for guess in (bytes(data[16:20]), bytes(4), b"\xff" * 4):  # the hop tag as the MAC, ...
+        data[12:16] = guess
+        r = plant.decode(copy(plain, data))
+        assert r.reason is Rejection.BAD_MAC and "SECOC_MAC" in r.detail, r.detail
     # A genuine command altered in flight (force changed, CRC recomputed): BAD_MAC.
     genuine = codec("controller").encode(ActuatorCommand(2, 10.0))[0]
     forwarded = injector.forward(genuine)
@@ -252,6 +373,92 @@ def test_the_injector_cannot_make_a_frame_the_plant_accepts_as_the_controllers()
     # Its own frames verify.
     stats = injector.encode(FaultStats(FaultChannel.SENSOR_TO_CONTROLLER, 1))[0]
     assert plant.decode(stats).authenticated is True
+
+
+def _forged(record: object, counter: int) -> can.Message:
+    """What an attacker without keys sends: the TX frame with a valid E2E CRC and the
+    expected E2E counter, a plausible freshness value, made-up tags."""
+    (frame,) = Codec(FD).encode(record, counter=counter)  # type: ignore[arg-type]
+    data = bytearray(frame.data)
+    pdu = len(data) - 12
+    data[pdu:pdu + 4] = (0).to_bytes(4, "big")
+    data[pdu + 4:] = b"\x5a" * 8
+    return copy(frame, data)
+
+
+@pytest.mark.parametrize(("sender", "record"), [
+    ("controller", ActuatorCommand(3, 250.0)), ("sensor", SensorSample(3, X, 0.2))])
+def test_the_injector_verifies_the_tx_frames_it_forwards(sender: str, record: object) -> None:
+    injector = codec("injector")
+    (genuine,) = codec(sender).encode(record)  # type: ignore[arg-type]
+    # The measured attack: a frame with the right stamp, E2E CRC and counter, sent before
+    # the genuine one.  It used to end the injector's phase for that stamp and make the
+    # genuine frame REPEATED at its E2E check; now it is BAD_MAC and changes no state.
+    forged = _forged(record, counter=0)
+    assert forged.data[:8] == genuine.data[:8] or isinstance(record, SensorSample)
+    r = injector.decode(forged)
+    assert r.reason is Rejection.BAD_MAC and "SECOC_HOP_MAC" in r.detail, r.detail
+    assert r.record is None and r.logical is not None
+    ok = injector.decode(genuine)
+    assert ok.ok and ok.authenticated is True and ok.status is not None, ok.detail
+    assert ok.status.value == "OK"  # not REPEATED: the forged frame never reached E2E
+    # A copy of the genuine frame (a replay): REPLAYED, before the E2E check.
+    again = injector.decode(genuine)
+    assert again.reason is Rejection.REPLAYED and "SECOC_FRESHNESS" in again.detail
+    assert injector.rejected == {Rejection.BAD_MAC: 1, Rejection.REPLAYED: 1}
+    name = ok.message
+    assert name is not None and injector.counters(name).error == 0
+
+
+def test_a_hop_tag_under_any_other_key_is_bad_mac_at_the_injector() -> None:
+    injector = codec("injector")
+    (genuine,) = codec("controller").encode(ActuatorCommand(1, 1.0))
+    message = ((0x021).to_bytes(2, "big") + bytes(genuine.data[:8])
+               + (TRIP << 32).to_bytes(8, "big"))
+    for key in (KEYS["controller"],  # the sender's own key (the SECOC_MAC copied)
+                link("sensor"),  # the other sender's link key
+                aes_cmac(KEYS["controller"], b"netsusp-link:plant"),  # another forwarder
+                bytes(16)):
+        data = bytearray(genuine.data)
+        data[16:20] = cmac32(key, message)
+        r = injector.decode(copy(genuine, data))
+        assert r.reason is Rejection.BAD_MAC and "SECOC_HOP_MAC" in r.detail, r.detail
+    assert injector.decode(genuine).ok  # the window was not moved by any of them
+
+
+def test_the_final_receiver_checks_both_tags() -> None:
+    # A genuine SECOC_MAC with a zero hop tag (made by someone who saw the frame before
+    # it was forwarded? it was not: a hop tag altered after the injector): BAD_MAC.
+    (frame,) = codec("controller").encode(ActuatorCommand(2, 3.0), identity="rx")
+    data = bytearray(frame.data)
+    data[16:20] = bytes(4)
+    r = codec("plant").decode(copy(frame, data))
+    assert r.reason is Rejection.BAD_MAC and "SECOC_HOP_MAC" in r.detail, r.detail
+
+
+def test_without_the_senders_key_the_injector_cannot_sign_even_with_its_link_key() -> None:
+    injector = codec("injector")
+    for record in (ActuatorCommand(1, 1.0), SensorSample(1, X, 0.0)):
+        for identity in ("tx", "rx"):
+            with pytest.raises(EncodeError, match="cannot sign it"):
+                injector.encode(record, identity=identity)  # type: ignore[arg-type]
+    ring = KeyRing.for_node(TRIP, KEYS, "injector")
+    assert set(ring.keys) == {"injector"}
+    assert ring.link_keys == {("controller", "injector"): link("controller"),
+                              ("sensor", "injector"): link("sensor")}
+    assert not set(ring.link_keys.values()) & set(KEYS.values())
+
+
+def test_the_injector_reads_its_own_rx_identities_without_verifying() -> None:
+    # The RX identities are what it sends itself; it never reads them (its filters), and
+    # if it did it would not touch the freshness state its TX check keeps.
+    injector = codec("injector")
+    (tx,) = codec("controller").encode(ActuatorCommand(5, 1.0))
+    rx = injector.forward(tx)
+    assert rx is not None
+    r = injector.decode(rx)
+    assert r.ok and r.authenticated is False
+    assert injector.decode(tx).ok  # not REPLAYED
 
 
 def test_a_codec_refuses_a_key_ring_short_of_a_signers_key() -> None:
@@ -346,12 +553,51 @@ def test_random_frames_never_pass_authentication(frame_id: int, length: int,
                                                  data: st.DataObject, fd: bool,
                                                  check: bool) -> None:
     payload = data.draw(st.binary(min_size=length, max_size=length))
-    for name in ("plant", "controller"):
+    for name in ("plant", "controller", "injector"):
         receiver = codec(name)
         msg = can.Message(arbitration_id=frame_id, is_extended_id=False, dlc=length,
                           data=payload, is_fd=fd, bitrate_switch=fd)
         result = receiver.decode(msg, check=check)
+        if name == "injector" and result.ok:  # what it reads unverified: not forwarded
+            spec = load_spec(FD).by_id[frame_id]
+            assert result.authenticated is False and spec.identity is not Identity.TX
+            continue
         assert not result.ok and result.record is None
+
+
+GENUINE = {
+    "ACTUATOR_CMD_TX": ("controller", ActuatorCommand(8, -12.0), "injector"),
+    "SENSOR_SAMPLE_TX": ("sensor", SensorSample(8, X, 0.4), "injector"),
+    "ACTUATOR_CMD_RX": ("controller", ActuatorCommand(8, -12.0), "plant"),
+    "SENSOR_SAMPLE_RX": ("sensor", SensorSample(8, X, 0.4), "controller"),
+}
+
+
+@settings(max_examples=600, deadline=None)
+@given(st.sampled_from(sorted(GENUINE)), st.data(), st.booleans())
+def test_altered_forwarded_frames_never_raise_and_never_pass(name: str, data: st.DataObject,
+                                                             check: bool) -> None:
+    sender, record, node = GENUINE[name]
+    (frame,) = codec(sender).encode(record, identity=name[-2:].lower())  # type: ignore[arg-type]
+    spec = load_spec(FD).message(name)
+    assert spec.secoc is not None
+    original = bytes(frame.data)
+    positions = data.draw(st.lists(st.integers(0, len(original) - 1), min_size=1, max_size=6,
+                                   unique=True))
+    altered = bytearray(original)
+    for i in positions:
+        altered[i] = data.draw(st.integers(0, 255).filter(lambda b, i=i: b != original[i]))
+    receiver = codec(node)
+    result = receiver.decode(copy(frame, altered), check=check)
+    mac = set(range(spec.secoc.mac_byte, spec.secoc.mac_byte + 4))
+    if node == "injector" and set(positions) <= mac:
+        assert result.ok  # SECOC_MAC: the final receiver's to check (test above)
+    else:
+        assert not result.ok and result.record is None
+        assert result.reason in (Rejection.E2E_ERROR, Rejection.BAD_MAC), result.detail
+    # the genuine frame after it: accepted, unless the injector took the altered copy
+    # (same freshness value) into its window
+    assert receiver.decode(frame).ok is not (result.ok and check)
 
 
 # -- setup errors ----------------------------------------------------------------------------

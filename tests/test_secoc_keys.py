@@ -40,13 +40,23 @@ def test_a_node_keeps_its_key_and_those_it_verifies(tmp_path: Path) -> None:
     plant = KeyRing.load(path, "plant")
     assert plant.trip == 3 and plant.warnings == ()
     # The plant verifies the controller (ACTUATOR_CMD_RX), sensor and injector (heartbeats,
-    # FAULT_STATS): all four.  The injector forwards and verifies nothing: its own only.
+    # FAULT_STATS): all four.  The injector forwards: its own key, and the link keys of
+    # the two senders it forwards (derived from their keys, which it drops).
     assert set(plant.keys) == {"plant", "sensor", "controller", "injector"}
     assert plant.key("controller") == bytes.fromhex(HEX["controller"])
+    assert plant.link_keys == {}
     injector = KeyRing.load(path, "injector")
     assert set(injector.keys) == {"injector"}
+    assert set(injector.link_keys) == {("sensor", "injector"), ("controller", "injector")}
     with pytest.raises(SecurityError, match="no key for controller"):
         injector.key("controller")
+    with pytest.raises(SecurityError, match="no link key plant -> injector and no key of plant"):
+        injector.link_key("plant", "injector")
+    # what the plant would derive from the controller's key is what the injector holds
+    assert injector.link_key("controller", "injector") == plant.link_key("controller",
+                                                                         "injector")
+    assert bytes.fromhex(HEX["controller"]) not in injector.link_keys.values()
+    assert HEX["controller"] not in repr(injector) and "controller->injector" in repr(injector)
 
 
 @pytest.mark.parametrize(("content", "message"), [
@@ -82,7 +92,12 @@ def test_a_missing_file_or_key(tmp_path: Path) -> None:
     path = good(tmp_path, keys=keys)
     with pytest.raises(SecurityError, match=r"keys\.controller is missing \(node plant needs"):
         KeyRing.load(path, "plant")
-    assert set(KeyRing.load(path, "injector").keys) == {"injector"}  # it does not need it
+    # the injector derives the controller's link key from it: it must be in the file
+    with pytest.raises(SecurityError, match=r"keys\.controller is missing \(node injector "
+                       r"needs the keys of injector and the link keys of controller, sensor"):
+        KeyRing.load(path, "injector")
+    keys = {k: v for k, v in HEX.items() if k != "plant"}
+    assert set(KeyRing.load(good(tmp_path, keys=keys), "injector").keys) == {"injector"}
 
 
 def test_permissions(tmp_path: Path) -> None:

@@ -59,6 +59,8 @@ from .secoc import (
     aes_cmac,
     authenticator,
     bump_trip,
+    forwarded_signers,
+    link_key,
     new_key_file,
     read_key_file,
     verified_signers,
@@ -97,6 +99,6 @@ __all__ = [
     "message_rate_per_s", "release_triggers", "response_times", "topology_load",
     "topology_message_timings", "topology_response_times",
     "KEY_FILE_FORMAT", "REPLAY_WINDOW", "FreshnessWindow", "KeyRing", "SecOCSpec", "Security",
-    "aes_cmac", "authenticator", "bump_trip", "new_key_file", "read_key_file",
-    "verified_signers", "write_key_file",
+    "aes_cmac", "authenticator", "bump_trip", "forwarded_signers", "link_key", "new_key_file",
+    "read_key_file", "verified_signers", "write_key_file",
 ]

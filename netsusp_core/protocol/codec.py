@@ -4,7 +4,8 @@ on CAN FD, SecOC-style authentication (:class:`~netsusp_core.protocol.secoc.Secu
 Which record field travels in which signal is declared once, in :data:`SAMPLE_LAYOUTS`
 and :data:`RECORD_FIELDS`: encoding, decoding and the check that DBC and records agree
 all read them.  cantools encodes and decodes (``strict=True``); this module adds the E2E
-header, the SecOC trailer's MAC and freshness, stamp wrapping, the range check on
+header, the SecOC trailer's MACs (SECOC_MAC, and SECOC_HOP_MAC on forwarded messages) and
+freshness, stamp wrapping, the range check on
 receive and the injector's TX -> RX forward.
 Decoding never raises on a bad frame: the :class:`DecodeResult` says why (``reason``,
 ``detail`` naming message and signal) and carries no record.  Encoding a value outside
@@ -133,8 +134,10 @@ class DecodeResult(NamedTuple):
     reason: Rejection | None = None
     detail: str = ""
     counter: int | None = None
-    #: SecOC: True if MAC and freshness were verified; False if read without verifying
-    #: (the forwarding node holds no key but its own); None without security.
+    #: SecOC: True if MAC(s) and freshness were verified (at the forwarder: the hop tag of
+    #: a TX identity and the freshness); False if read without verifying (the forwarder,
+    #: a frame it holds neither the signer's key nor a link key for); None without
+    #: security.
     authenticated: bool | None = None
 
     @property
@@ -186,10 +189,16 @@ class Codec:
     SECOC_MAC: AES-CMAC/32) and verifies every frame it decodes: the MAC with the
     signer's key first, then the freshness (:class:`~netsusp_core.protocol.secoc.
     FreshnessWindow` per signer and data ID), so a forged frame never changes any
-    state.  Without it (the default) the trailer of an FD frame is sent as zeros and
-    not checked, and classic frames are what they always were.  The node that forwards
-    (the injector) holds no other node's key: it reads their frames without verifying
-    them (``DecodeResult.authenticated`` False) and forwards them unchanged.
+    state.  A forwarded message (SecOCProfile CMAC32_HOP) also carries SECOC_HOP_MAC,
+    made by its sender with the link key of sender and forwarder: the sender signs
+    both tags; a codec holding the signer's key verifies both.  Without ``security``
+    (the default) the trailer of an FD frame is sent as zeros and not checked, and
+    classic frames are what they always were.  The node that forwards (the injector)
+    holds no other node's key, only the link keys: it verifies the hop tag and the
+    freshness of the TX frames it forwards (``DecodeResult.authenticated`` True; a
+    forged one is BAD_MAC, a copy REPLAYED), forwards them unchanged, and cannot make
+    a SECOC_MAC; other nodes' frames it reads without verifying (``authenticated``
+    False).
 
     Parameters
     ----------
@@ -229,6 +238,8 @@ class Codec:
         self.security = security
         self._signer = ""  # the DBC node this codec signs as ("" without security)
         self._macs: dict[str, Authenticator] = {}  # by DBC node: the keys it signs/verifies with
+        #: by (signer, forwarder) DBC nodes: the link keys of the hop tags it signs/verifies
+        self._links: dict[tuple[str, str], Authenticator] = {}
         self._tx_counter: dict[int, int] = {}  # next freshness counter per SecOCDataId
         self._freshness: dict[tuple[str, int], FreshnessWindow] = {}
         self._forwarder = False  # the node that forwards others' frames (no keys of theirs)
@@ -254,6 +265,18 @@ class Codec:
             except SecurityError as exc:
                 raise SecurityError(f"Codec: node {node}: {exc}") from None
         self._forwarder = self._signer in self.spec.forwarders
+        for m in self.spec.messages.values():
+            secoc = m.secoc
+            if secoc is None or not secoc.has_hop_mac:
+                continue
+            pair = (secoc.signer, secoc.forwarder)
+            if pair in self._links or not (secoc.signer in self._macs
+                                           or secoc.forwarder == self._signer):
+                continue
+            try:
+                self._links[pair] = Authenticator(security.keyring.link_key(*pair))
+            except SecurityError as exc:
+                raise SecurityError(f"Codec: node {node}: {exc}") from None
 
     def frame_id(self, message: str) -> int:
         """The CAN ID of DBC message ``message``."""
@@ -343,6 +366,8 @@ class Codec:
             if self.security is not None:
                 freshness = self._next_freshness(m.spec)
             values |= {"SECOC_FRESHNESS": freshness, "SECOC_MAC": 0}
+            if secoc.has_hop_mac:
+                values["SECOC_HOP_MAC"] = 0
         try:
             data = bytearray(m.db.encode(values, scaling=True, padding=False, strict=True))
         except Exception as exc:  # cantools: EncodeError, KeyError, ValueError, OverflowError
@@ -351,9 +376,13 @@ class Codec:
             e2e = m.spec.e2e
             data[e2e.crc_byte] = p11_crc(e2e.seed, _pdu(data, e2e.length), e2e.crc_byte)
         if secoc is not None and self.security is not None:
-            mac = self._macs[self._signer].mac(secoc.data_id, data[:secoc.pdu_length],
-                                               self._trip, freshness)
+            pdu = data[:secoc.pdu_length]
+            mac = self._macs[self._signer].mac(secoc.data_id, pdu, self._trip, freshness)
             data[secoc.mac_byte:secoc.mac_byte + len(mac)] = mac
+            if secoc.has_hop_mac:  # the same input, the link key of sender and forwarder
+                hop = self._links[secoc.signer, secoc.forwarder].mac(secoc.data_id, pdu,
+                                                                     self._trip, freshness)
+                data[secoc.hop_mac_byte:secoc.hop_mac_byte + len(hop)] = hop
             self._tx_counter[secoc.data_id] = (freshness & MAX_COUNTER) + 1
         return can.Message(arbitration_id=m.spec.frame_id, is_extended_id=False,
                            dlc=m.spec.length, data=data, is_fd=m.spec.is_fd,
@@ -403,7 +432,8 @@ class Codec:
         return [(logical, {s: int(v) if isinstance(v, bool) else v for s, v in signals.items()})]
 
     def forward(self, msg: can.Message) -> can.Message | None:
-        """The RX copy of a TX frame, payload unchanged and unchecked (else None): the injector's."""
+        """The RX copy of a TX frame, payload and the whole SecOC trailer unchanged and
+        unchecked (else None): the injector's."""
         m = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
         partner = self.spec.partner(m.spec) if m and m.spec.identity is Identity.TX else None
         if partner is None or msg.is_remote_frame or msg.is_error_frame:
@@ -497,26 +527,38 @@ class Codec:
 
     def _authenticate(self, spec: MessageSpec, data: bytes, freshness: int, check: bool,
                       counter: int | None) -> bool:
-        """Verify the SecOC trailer: the MAC first, then (``check``) the freshness.
+        """Verify the SecOC trailer: SECOC_MAC and SECOC_HOP_MAC with the keys this codec
+        holds, then (``check``) the freshness.
 
-        True if verified; False if this codec is the forwarder and does not hold the
-        signer's key (it reads, it cannot verify); else raises _Rejected.
+        A codec with the signer's key checks SECOC_MAC and, if the message has one, the hop
+        tag (its link key derives from the signer's); the forwarder checks the hop tag of
+        the TX identities it forwards with its link key.  True if verified; False if this
+        codec is the forwarder and holds no key for the frame (it reads, it cannot verify);
+        else raises _Rejected.
         """
         secoc = spec.secoc
         assert secoc is not None
         mac = self._macs.get(secoc.signer)
-        if mac is None:
+        hop = self._links.get((secoc.signer, secoc.forwarder)) if secoc.has_hop_mac else None
+        if mac is None and (hop is None or spec.identity is not Identity.TX):
             if self._forwarder:
                 return False
             raise _Rejected(Rejection.BAD_MAC, f"message {spec.name}: no key of its signer "
                             f"{secoc.signer.lower()} in this key ring", counter, None)
         boot, ctr = freshness >> COUNTER_BITS, freshness & MAX_COUNTER
-        got = data[secoc.mac_byte:secoc.mac_byte + 4]
-        if not hmac.compare_digest(mac.mac(secoc.data_id, data[:secoc.pdu_length], self._trip,
-                                           freshness), got):
-            raise _Rejected(Rejection.BAD_MAC, f"message {spec.name}: SECOC_MAC 0x{got.hex()} "
-                            f"does not authenticate it as {secoc.signer.lower()}'s (trip "
-                            f"{self._trip}, boot {boot}, counter {ctr})", counter, None)
+        pdu = data[:secoc.pdu_length]
+        for name, auth, offset, whose in (
+                ("SECOC_MAC", mac, secoc.mac_byte, f"{secoc.signer.lower()}'s"),
+                ("SECOC_HOP_MAC", hop, secoc.hop_mac_byte,
+                 f"{secoc.signer.lower()}'s for {secoc.forwarder.lower()} (link key)")):
+            if auth is None:
+                continue
+            got = data[offset:offset + 4]
+            if not hmac.compare_digest(auth.mac(secoc.data_id, pdu, self._trip, freshness),
+                                       got):
+                raise _Rejected(Rejection.BAD_MAC, f"message {spec.name}: {name} "
+                                f"0x{got.hex()} does not authenticate it as {whose} (trip "
+                                f"{self._trip}, boot {boot}, counter {ctr})", counter, None)
         if check:
             window = self._freshness.get((secoc.signer, secoc.data_id))
             if window is None:

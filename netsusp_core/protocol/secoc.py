@@ -14,9 +14,16 @@ and it makes every frame of an earlier run fail the MAC.  A receiver keeps per (
 SecOCDataId) the boot it knows, the highest counter and a 64-entry sliding anti-replay
 window (:class:`FreshnessWindow`, as IPsec's).
 
+The messages a node forwards (``SecOCProfile`` CMAC32_HOP: ACTUATOR_CMD and SENSOR_SAMPLE,
+TX and RX) carry a second tag after SECOC_MAC, ``SECOC_HOP_MAC``: the same CMAC/32 over
+the same input with the *link key* of sender and forwarder (:func:`link_key`,
+``AES-CMAC(K_sender, b"netsusp-link:" || forwarder name)``), a 12-byte trailer.  The
+forwarder (the fault injector) holds the link keys, not the senders' keys: it verifies
+what it forwards, and still cannot make a SECOC_MAC.
+
 Keys: one 128-bit AES key per sending node, in a JSON key file (:class:`KeyRing`,
-:func:`new_key_file`, :func:`bump_trip`); :class:`Security` is what
-:class:`~netsusp_core.protocol.Codec` takes.  Nothing here prints, reads a clock or
+:func:`new_key_file`, :func:`bump_trip`); the link keys are derived, never stored;
+:class:`Security` is what :class:`~netsusp_core.protocol.Codec` takes.  Nothing here prints, reads a clock or
 draws random numbers: key material comes from an injected source.  docs/security.md.
 """
 
@@ -41,8 +48,9 @@ from .spec import ProtocolSpec, default_dbc_path, load_spec
 
 __all__ = ["KEY_FILE_FORMAT", "KEY_BYTES", "MAC_BYTES", "TRAILER_BYTES", "BOOT_BITS",
            "COUNTER_BITS", "MAX_BOOT", "MAX_COUNTER", "MAX_TRIP", "REPLAY_WINDOW", "KEY_NODES",
-           "aes_cmac", "freshness_value", "authenticator", "Authenticator", "FreshnessWindow",
-           "KeyRing", "Security", "verified_signers", "read_key_file", "new_key_file",
+           "LINK_LABEL", "aes_cmac", "freshness_value", "authenticator", "link_key",
+           "Authenticator", "FreshnessWindow", "KeyRing", "Security", "verified_signers",
+           "forwarded_signers", "read_key_file", "new_key_file",
            "write_key_file", "bump_trip"]
 
 #: The ``format`` of a key file this version reads and writes.
@@ -51,8 +59,11 @@ KEY_FILE_FORMAT = "netsusp-keys/1"
 KEY_BYTES = 16
 #: The MAC on the wire: AES-CMAC truncated to its first 32 bits.
 MAC_BYTES = 4
-#: SECOC_FRESHNESS (4 bytes) + SECOC_MAC (4 bytes) at the end of every FD frame.
+#: SECOC_FRESHNESS (4 bytes) + SECOC_MAC (4 bytes) at the end of every FD frame (12 with
+#: SECOC_HOP_MAC, on the forwarded messages).
 TRAILER_BYTES = 8
+#: The fixed prefix of the link-key derivation's input (:func:`link_key`).
+LINK_LABEL = b"netsusp-link:"
 BOOT_BITS, COUNTER_BITS, TRIP_BITS = 4, 28, 32
 MAX_BOOT = (1 << BOOT_BITS) - 1
 MAX_COUNTER = (1 << COUNTER_BITS) - 1
@@ -86,6 +97,34 @@ def freshness_value(trip: int, boot: int, counter: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= limit:
             raise SecurityError(f"freshness: {name} must be an int in 0..{limit}, got {value!r}")
     return trip << 32 | boot << COUNTER_BITS | counter
+
+
+def link_key(sender_key: bytes, forwarder: str | NodeId) -> bytes:
+    """The link key of a sender and the node that forwards its frames.
+
+    ``AES-CMAC(K_sender, b"netsusp-link:" || forwarder)`` with the forwarder's key-file
+    name in ASCII (``injector``), all 16 bytes: one block of a KDF in counter mode with
+    AES-CMAC as the PRF (NIST SP 800-108r1), without the counter and length fields (one
+    output block, a fixed-length key; docs/security.md).  SECOC_HOP_MAC is made with it.
+    The input is 21 bytes, no SecOC MAC input is (2 + 8 + 8, 2 + 16 + 8, 2 + 20 + 8
+    bytes), and only 4 bytes of any CMAC are sent: the link key is never on the bus.
+
+    Parameters
+    ----------
+    sender_key : bytes
+        The sender's 16-byte AES key.
+    forwarder : str or NodeId
+        The forwarding node (``injector``).
+
+    Returns
+    -------
+    bytes
+        The 16-byte link key.
+
+    >>> link_key(bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c"), "injector").hex()
+    'bb34e64cc3c822102ee19d7b767f2f7c'
+    """
+    return aes_cmac(sender_key, LINK_LABEL + _node_name(forwarder).encode("ascii"))
 
 
 class Authenticator:
@@ -164,11 +203,21 @@ def _node_name(node: str | NodeId) -> str:
     return name.lower()
 
 
+def forwarded_signers(spec: ProtocolSpec, node: str | NodeId) -> frozenset[str]:
+    """The senders whose frames ``node`` forwards with a hop tag (SecOCProfile CMAC32_HOP,
+    the DBC's forwarder ``node``): the link keys it needs (the injector: sensor and
+    controller; nobody else: none)."""
+    name = _node_name(node).upper()
+    return frozenset(m.secoc.signer.lower() for m in spec.messages.values()
+                     if m.secoc is not None and m.secoc.forwarder == name)
+
+
 def verified_signers(spec: ProtocolSpec, node: str | NodeId) -> frozenset[str]:
     """The senders whose frames ``node`` verifies: the signers of the authenticated
     messages the DBC names it a receiver of -- none for the node that forwards the RX
     identities (the fault injector): it is the network, it reads what it forwards but
-    holds no key but its own, so it cannot forge another node's frames."""
+    holds no key but its own, so it cannot forge another node's frames (it verifies the
+    hop tags of what it forwards with link keys: :func:`forwarded_signers`)."""
     name = _node_name(node).upper()
     if name in spec.forwarders:
         return frozenset()
@@ -257,11 +306,16 @@ class KeyRing:
     warnings : tuple of str
         What :meth:`load` noticed but did not refuse (a key file others may read): the
         node logs them.
+    link_keys : mapping of (str, str) to bytes
+        Derived link keys (:func:`link_key`) by (sender, forwarder) node names: what a
+        forwarder holds instead of the senders' keys.  A ring holding a sender's own key
+        derives its link keys on demand (:meth:`link_key`).
     """
 
     trip: int
     keys: Mapping[str, bytes]
     warnings: tuple[str, ...] = field(default=())
+    link_keys: Mapping[tuple[str, str], bytes] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if isinstance(self.trip, bool) or not isinstance(self.trip, int) or not (
@@ -275,9 +329,21 @@ class KeyRing:
                                     f"{KEY_BYTES}")
             keys[_node_name(name)] = bytes(key)
         object.__setattr__(self, "keys", keys)
+        links = {}
+        for pair, key in self.link_keys.items():
+            if not isinstance(pair, tuple) or len(pair) != 2:
+                raise SecurityError(f"KeyRing: link key index {pair!r}: a (sender, forwarder) "
+                                    "pair expected")
+            if len(key) != KEY_BYTES:
+                raise SecurityError(f"KeyRing: link key {pair[0]} -> {pair[1]} has {len(key)} "
+                                    f"bytes, expected {KEY_BYTES}")
+            links[_node_name(pair[0]), _node_name(pair[1])] = bytes(key)
+        object.__setattr__(self, "link_keys", links)
 
     def __repr__(self) -> str:  # never the key material
-        return f"KeyRing(trip={self.trip}, nodes={sorted(self.keys)})"
+        links = sorted(f"{s}->{f}" for s, f in self.link_keys)
+        return (f"KeyRing(trip={self.trip}, nodes={sorted(self.keys)}"
+                + (f", links={links})" if links else ")"))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], node: str | NodeId,
@@ -296,15 +362,21 @@ class KeyRing:
     def for_node(cls, trip: int, keys: Mapping[str, bytes], node: str | NodeId,
                  dbc_path: str | os.PathLike[str] | None = None, *, source: str = "keys",
                  warnings: tuple[str, ...] = ()) -> KeyRing:
-        """What :meth:`load` keeps of ``keys`` for ``node``."""
+        """What :meth:`load` keeps of ``keys`` for ``node``: its own key, the keys of the
+        senders it verifies and, for a forwarder, the link keys of the senders it forwards
+        (derived here; their keys are dropped)."""
         name = _node_name(node)
         spec = load_spec(dbc_path if dbc_path is not None else default_dbc_path("fd"))
         needed = {name, *verified_signers(spec, name)}
-        missing = sorted(needed - set(keys))
+        linked = forwarded_signers(spec, name) - needed
+        missing = sorted((needed | linked) - set(keys))
         if missing:
+            what = (f"the keys of {', '.join(sorted(needed))}" + (
+                f" and the link keys of {', '.join(sorted(linked))}" if linked else ""))
             raise SecurityError(f"{source}: keys.{missing[0]} is missing (node {name} needs "
-                                f"the keys of {', '.join(sorted(needed))})")
-        return cls(trip, {n: keys[n] for n in sorted(needed)}, warnings)
+                                f"{what})")
+        return cls(trip, {n: keys[n] for n in sorted(needed)}, warnings,
+                   {(s, name): link_key(keys[s], name) for s in sorted(linked)})
 
     def key(self, node: str | NodeId) -> bytes:
         """The key of ``node`` (SecurityError if this ring does not hold it)."""
@@ -313,6 +385,18 @@ class KeyRing:
             raise SecurityError(f"KeyRing: no key for {name} (this ring holds "
                                 f"{', '.join(sorted(self.keys)) or 'none'})")
         return self.keys[name]
+
+    def link_key(self, sender: str | NodeId, forwarder: str | NodeId) -> bytes:
+        """The link key of ``sender`` -> ``forwarder`` (:func:`link_key`): held, or
+        derived from the sender's key if this ring holds it (SecurityError otherwise)."""
+        pair = (_node_name(sender), _node_name(forwarder))
+        if pair in self.link_keys:
+            return self.link_keys[pair]
+        if pair[0] in self.keys:
+            return link_key(self.keys[pair[0]], pair[1])
+        raise SecurityError(f"KeyRing: no link key {pair[0]} -> {pair[1]} and no key of "
+                            f"{pair[0]} to derive it (this ring holds "
+                            f"{', '.join(sorted(self.keys)) or 'no keys'})")
 
 
 @dataclass(frozen=True)

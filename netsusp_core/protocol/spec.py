@@ -23,7 +23,7 @@ from netsusp_core.errors import ProtocolError
 from .e2e import P11_MAX_COUNTER, p11_seed
 from .records import Identity
 
-__all__ = ["DBC_FILES", "FD_LENGTHS", "SECOC_TRAILER", "SignalSpec", "E2ESpec", "SecOCSpec",
+__all__ = ["DBC_FILES", "FD_LENGTHS", "SECOC_TRAILER", "SECOC_HOP_MAC", "SignalSpec", "E2ESpec", "SecOCSpec",
            "MessageSpec", "ProtocolSpec", "default_dbc_path", "load_spec"]
 
 #: NetsuspWrap: TICK and COUNT travel mod 2**bits (receivers unwrap or difference them);
@@ -40,6 +40,11 @@ FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 #: The SecOC trailer's signals, in frame order: 32 bits each, big-endian (as SecOC
 #: serialises freshness value and authenticator), the frame's last 8 bytes.
 SECOC_TRAILER = ("SECOC_FRESHNESS", "SECOC_MAC")
+#: The hop authenticator after SECOC_MAC on the messages a node forwards
+#: (``SecOCProfile`` CMAC32_HOP): the trailer is then the frame's last 12 bytes.
+SECOC_HOP_MAC = "SECOC_HOP_MAC"
+#: SecOCProfile -> the trailer's signals.
+_PROFILES = {"CMAC32": SECOC_TRAILER, "CMAC32_HOP": (*SECOC_TRAILER, SECOC_HOP_MAC)}
 
 
 def default_dbc_path(frame_format: Literal["classic", "fd"] = "classic") -> Path:
@@ -112,14 +117,28 @@ class E2ESpec:
 
 @dataclass(frozen=True, slots=True)
 class SecOCSpec:
-    """SecOC settings of one message (``SecOCProfile`` CMAC32, ``SecOCDataId``)."""
+    """SecOC settings of one message (``SecOCProfile`` CMAC32 or CMAC32_HOP,
+    ``SecOCDataId``)."""
 
     data_id: int
     #: The DBC node whose key signs it: the sender, or for an RX identity its TX twin's
     #: sender (the injector only forwards).
     signer: str
-    #: Bytes before the trailer: the authentic PDU the MAC covers.
+    #: Bytes before the trailer: the authentic PDU the MACs cover.
     pdu_length: int
+    #: CMAC32_HOP: the DBC node that forwards it (its RX identity's transmitter), whose
+    #: link key with the signer makes SECOC_HOP_MAC; "" for CMAC32 (no hop tag).
+    forwarder: str = ""
+
+    @property
+    def has_hop_mac(self) -> bool:
+        """True if the trailer ends in SECOC_HOP_MAC (12 bytes; 8 without)."""
+        return bool(self.forwarder)
+
+    @property
+    def trailer_bytes(self) -> int:
+        """SECOC_FRESHNESS + SECOC_MAC (+ SECOC_HOP_MAC): 8 or 12."""
+        return 12 if self.forwarder else 8
 
     @property
     def freshness_byte(self) -> int:
@@ -130,6 +149,11 @@ class SecOCSpec:
     def mac_byte(self) -> int:
         """Offset of SECOC_MAC (4 bytes: the CMAC's first four, in order)."""
         return self.pdu_length + 4
+
+    @property
+    def hop_mac_byte(self) -> int:
+        """Offset of SECOC_HOP_MAC (4 bytes; meaningful only with :attr:`has_hop_mac`)."""
+        return self.pdu_length + 8
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,7 +191,7 @@ class MessageSpec:
     def payload_signals(self) -> tuple[SignalSpec, ...]:
         """Signals other than the E2E header and the SecOC trailer."""
         header = (("E2E_CRC", "E2E_COUNTER") if self.e2e else ()) + (
-            SECOC_TRAILER if self.secoc else ())
+            (*SECOC_TRAILER, SECOC_HOP_MAC) if self.secoc else ())
         return tuple(s for s in self.signals if s.name not in header)
 
 
@@ -232,7 +256,7 @@ def _signal(msg: Any, sig: Any, db: Any) -> SignalSpec:
         raise ProtocolError(f"{where} is float or multiplexed; netsusp uses plain fixed point")
     if sig.minimum is None or sig.maximum is None:
         raise ProtocolError(f"{where} has no [min|max] range")
-    if sig.byte_order != "little_endian" and sig.name not in SECOC_TRAILER:
+    if sig.byte_order != "little_endian" and sig.name not in _PROFILES["CMAC32_HOP"]:
         raise ProtocolError(f"{where} is big-endian; netsusp signals are Intel (little-endian)"
                             " but the SecOC trailer")
     wrap = _attribute(sig, db, "NetsuspWrap") or "NONE"
@@ -299,36 +323,46 @@ def _e2e(msg: Any, db: Any, signals: tuple[SignalSpec, ...], length: int) -> E2E
 
 
 def _secoc(msg: Any, db: Any, signals: tuple[SignalSpec, ...]) -> SecOCSpec | None:
-    """The SecOC trailer of a message: SECOC_FRESHNESS and SECOC_MAC, 32 bits each,
-    unsigned, big-endian, byte-aligned, the frame's last 8 bytes."""
+    """The SecOC trailer of a message: SECOC_FRESHNESS and SECOC_MAC (and, CMAC32_HOP,
+    SECOC_HOP_MAC), 32 bits each, unsigned, big-endian, byte-aligned, the frame's last 8
+    (12) bytes.  The forwarder of a CMAC32_HOP message is filled in by :func:`_load`."""
     profile = _attribute(msg, db, "SecOCProfile") or "NONE"
     where = f"DBC: message {msg.name}"
     by_name = {s.name: s for s in signals}
     if profile == "NONE":
-        if any(name in by_name for name in SECOC_TRAILER):
+        if any(name in by_name for name in _PROFILES["CMAC32_HOP"]):
             raise ProtocolError(f"{where}: SECOC_* signals without SecOCProfile CMAC32")
         return None
-    if profile != "CMAC32":
-        raise ProtocolError(f"{where}: SecOCProfile {profile!r} is not supported (use CMAC32)")
+    if profile not in _PROFILES:
+        raise ProtocolError(f"{where}: SecOCProfile {profile!r} is not supported (use "
+                            f"{' or '.join(_PROFILES)})")
     if not msg.is_fd:
         raise ProtocolError(f"{where}: SecOC needs CAN FD (a classic frame has no room)")
     data_id = _attribute(msg, db, "SecOCDataId")
     if isinstance(data_id, bool) or not isinstance(data_id, int) or not 0 <= data_id <= 0xFFFF:
         raise ProtocolError(f"{where}: SecOCDataId {data_id!r} is not a 16-bit integer")
-    pdu = int(msg.length) - 8
-    for i, name in enumerate(SECOC_TRAILER):
+    trailer = _PROFILES[profile]
+    if profile == "CMAC32" and SECOC_HOP_MAC in by_name:
+        raise ProtocolError(f"{where}: {SECOC_HOP_MAC} needs SecOCProfile CMAC32_HOP")
+    pdu = int(msg.length) - 4 * len(trailer)
+    if pdu < 0:
+        raise ProtocolError(f"{where}: length {msg.length} has no room for the "
+                            f"{4 * len(trailer)}-byte SecOC trailer")
+    for i, name in enumerate(trailer):
         sig = by_name.get(name)
         first = pdu + 4 * i  # its first byte; big-endian: the MSB is bit 7 of that byte
         if sig is None or (sig.length, sig.is_signed, sig.is_integer, sig.byte_order,
                            sig.start) != (32, False, True, "big_endian", 8 * first + 7):
             raise ProtocolError(f"{where}: {name} must be an unsigned 32-bit big-endian signal "
-                                f"in bytes {first}..{first + 3} (the SecOC trailer)")
+                                f"in bytes {first}..{first + 3} (the SecOC trailer, "
+                                f"SecOCProfile {profile})")
     for sig in signals:  # cantools (strict) rules out overlaps; nothing may follow the PDU
-        if sig.name not in SECOC_TRAILER and sig.start + sig.length > 8 * pdu:
+        if sig.name not in trailer and sig.start + sig.length > 8 * pdu:
             raise ProtocolError(f"{where}: signal {sig.name} reaches into the SecOC trailer "
-                                f"(bytes {pdu}..{pdu + 7})")
-    return SecOCSpec(data_id, str(msg.senders[0]) if msg.senders else "", pdu)
-
+                                f"(bytes {pdu}..{msg.length - 1})")
+    # CMAC32_HOP: a placeholder forwarder until _load knows the RX twin's transmitter
+    return SecOCSpec(data_id, str(msg.senders[0]) if msg.senders else "", pdu,
+                     "?" if profile == "CMAC32_HOP" else "")
 
 
 def _message(msg: Any, db: Any, names: set[str]) -> MessageSpec:
@@ -377,9 +411,20 @@ def _load(path: Path) -> ProtocolSpec:
     spec = ProtocolSpec(path, db, messages)
     for name, m in messages.items():  # an RX identity is signed by its TX twin's sender
         partner = spec.partner(m)
-        if m.secoc is not None and m.identity is Identity.RX and partner is not None:
-            messages[name] = dataclasses.replace(m, secoc=dataclasses.replace(
-                m.secoc, signer=partner.senders[0] if partner.senders else ""))
+        if m.secoc is None:
+            continue
+        secoc = m.secoc
+        if m.identity is Identity.RX and partner is not None:
+            secoc = dataclasses.replace(secoc, signer=partner.senders[0] if partner.senders
+                                        else "")
+        if secoc.has_hop_mac:  # the hop tag is for the node that sends the RX identity
+            rx = m if m.identity is Identity.RX else partner
+            if rx is None or rx.identity is not Identity.RX or not rx.senders:
+                raise ProtocolError(f"DBC: message {name}: SecOCProfile CMAC32_HOP needs a "
+                                    "forwarded message (a TX/RX pair, the RX identity with a "
+                                    "transmitter: the forwarder)")
+            secoc = dataclasses.replace(secoc, forwarder=str(rx.senders[0]))
+        messages[name] = dataclasses.replace(m, secoc=secoc)
     spec = ProtocolSpec(path, db, messages)
     data_ids: dict[int, str] = {}
     secoc_ids: dict[int, str] = {}
@@ -391,8 +436,8 @@ def _load(path: Path) -> ProtocolSpec:
                 partner.e2e and partner.e2e.data_id) or m.secoc != partner.secoc
         ):
             # MaxDeltaCounter may differ: the RX side sees the network's losses and order.
-            raise ProtocolError(f"DBC: message {m.name}: layout, E2E or SecOC data ID differs "
-                                f"from {partner.name}")
+            raise ProtocolError(f"DBC: message {m.name}: layout, E2E or SecOC data ID or "
+                                f"profile differs from {partner.name}")
         if m.e2e is not None and data_ids.setdefault(m.e2e.data_id, m.logical) != m.logical:
             raise ProtocolError(f"DBC: message {m.name}: E2EDataId 0x{m.e2e.data_id:04x} is "
                                 f"also used by {data_ids[m.e2e.data_id]}")

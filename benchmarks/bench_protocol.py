@@ -5,7 +5,9 @@ The tick figures set the codec against the work of a whole lockstep tick: the fr
 one tick puts on the bus (each encoded by its sender and decoded by its receiver) and
 the time of a tick of the four nodes in one process on python-can's virtual bus.
 The SecOC rows time one CAN FD ACTUATOR_CMD encoded and decoded with and without
-authentication (AES-CMAC/32 with ``cryptography``), and the MAC alone.
+authentication (AES-CMAC/32 with ``cryptography``: the sender signs SECOC_MAC and
+SECOC_HOP_MAC, the plant verifies both), the injector's check of one ACTUATOR_CMD_TX (the
+hop MAC and the freshness), and the MAC alone.
 
     .venv/bin/python -m benchmarks.bench_protocol
 """
@@ -110,12 +112,14 @@ def _codec_figures(repeats: int, number: int) -> dict[str, float]:
 
 
 def _secoc_figures(repeats: int, number: int) -> dict[str, float]:
-    """One CAN FD ACTUATOR_CMD: encode (sign) and decode (verify, freshness checked) with
-    and without authentication, and the truncated AES-CMAC of one frame alone."""
+    """One CAN FD ACTUATOR_CMD: encode (sign both tags) and decode (verify both, freshness
+    checked) with and without authentication, the injector's decode of one ACTUATOR_CMD_TX
+    (hop MAC and freshness), and the truncated AES-CMAC of one frame alone."""
     fd = default_dbc_path("fd")
     keys = {n: bytes([i]) * 16 for i, n in enumerate(("plant", "sensor", "controller",
                                                        "injector"))}  # made up
-    secure = {n: Security(KeyRing.for_node(1, keys, n), n) for n in ("plant", "controller")}
+    secure = {n: Security(KeyRing.for_node(1, keys, n), n) for n in ("plant", "controller",
+                                                                   "injector")}
     out: dict[str, float] = {}
     for label, sec in (("unauthenticated", None), ("authenticated", secure)):
         sender = Codec(fd, sec["controller"] if sec else None)
@@ -137,6 +141,18 @@ def _secoc_figures(repeats: int, number: int) -> dict[str, float]:
                                                                            number)
         out[f"decode + check, one CAN FD ACTUATOR_CMD, {label} [us]"] = _median_us(
             decode, repeats, number)
+    signer = Codec(fd, secure["controller"])
+    tx_frames = iter([signer.encode(ActuatorCommand(k, 12.5))[0]
+                      for k in range(repeats * number + min(number, 50))])
+    injector = Codec(fd, secure["injector"])
+
+    def forward_check(n: int) -> None:
+        for _ in range(n):
+            result = injector.decode(next(tx_frames))
+            assert result.ok and result.authenticated, result.detail
+
+    out["decode + hop MAC check, one CAN FD ACTUATOR_CMD_TX at the injector [us]"] = (
+        _median_us(forward_check, repeats, number))
     mac, pdu = Authenticator(keys["controller"]), bytes(8)
 
     def sign(n: int) -> None:

@@ -14,7 +14,7 @@ def test_bench_protocol_runs() -> None:
     bench = importlib.import_module("benchmarks.bench_protocol")
     figures = bench.run(repeats=1, number=20)
     secoc = {k: v for k, v in figures.items() if "SecOC" in k}
-    assert len(figures) == 21 and all(v > 0 for k, v in figures.items() if k not in secoc)
+    assert len(figures) == 22 and all(v > 0 for k, v in figures.items() if k not in secoc)
     assert len(secoc) == 2  # differences: timing noise may make one negative at 20 repeats
     # SYNC + PLANT_TRUTH + the sample and the command twice (TX, RX) + 2 FAULT_STATS:
     # 1 + 3 + 2 x 3 + 2 x 1 + 2 in classic CAN, 1 + 1 + 2 x 1 + 2 x 1 + 2 in CAN FD

@@ -62,6 +62,8 @@ def test_classic_frame_bits_by_hand() -> None:
         (20, 33, 239),
         # n = 24: CRC-21, L = 214, S = 53; data 5 + 192 + 49 + 32 + 1 = 279 (total 312)
         (24, 33, 279),
+        # n = 32: CRC-21, L = 278, S = 69; data 5 + 256 + 65 + 32 + 1 = 359 (total 392)
+        (32, 33, 359),
         # n = 64: L = 534, S = 133; data 5 + 512 + 129 + 32 + 1 = 679 (total 712)
         (64, 33, 679),
     ],
@@ -97,6 +99,10 @@ def test_fd_frame_bits_without_stuffing() -> None:
         (16, True, True, 1_000_000, 4_000_000, 81.5),  # 33 + 194 x 0.25 = 33 + 48.5
         (24, True, True, 500_000, 2_000_000, 205.5),  # 66 + 279 x 0.5 = 66 + 139.5
         (24, True, True, 1_000_000, 4_000_000, 102.75),  # 33 + 279 x 0.25 = 33 + 69.75
+        (20, True, True, 500_000, 2_000_000, 185.5),  # 66 + 239 x 0.5 = 66 + 119.5
+        (20, True, True, 1_000_000, 4_000_000, 92.75),  # 33 + 239 x 0.25 = 33 + 59.75
+        (32, True, True, 500_000, 2_000_000, 245.5),  # 66 + 359 x 0.5 = 66 + 179.5
+        (32, True, True, 1_000_000, 4_000_000, 122.75),  # 33 + 359 x 0.25 = 33 + 89.75
         (8, True, False, 500_000, None, 294.0),  # FD without BRS: 147 bits x 2 us
     ],
 )
@@ -120,11 +126,17 @@ def test_frame_time_rejects_bad_rates() -> None:
 def test_message_frame_time_follows_the_dbc() -> None:
     classic, fd = load_spec(), load_spec(FD)
     assert message_frame_time_s(classic.message("SYNC"), 500_000) == pytest.approx(270 * US)
-    # CAN FD: 8 + 8 bytes (the SecOC trailer) and 16 + 8.
+    # CAN FD: 8 + 8 bytes (the SecOC trailer) and 16 + 8; the forwarded messages with the
+    # 12-byte trailer (the hop MAC): 8 + 12 = 20 and 16 + 4 padding + 12 = 32.
     assert message_frame_time_s(fd.message("SYNC"), 500_000, 2_000_000) == pytest.approx(
         163 * US)
-    assert message_frame_time_s(fd.message("SENSOR_SAMPLE_TX"), 500_000,
+    assert message_frame_time_s(fd.message("PLANT_TRUTH"), 500_000,
                                 2_000_000) == pytest.approx(205.5 * US)
+    for identity in ("TX", "RX"):
+        assert message_frame_time_s(fd.message(f"ACTUATOR_CMD_{identity}"), 500_000,
+                                    2_000_000) == pytest.approx(185.5 * US)
+        assert message_frame_time_s(fd.message(f"SENSOR_SAMPLE_{identity}"), 500_000,
+                                    2_000_000) == pytest.approx(245.5 * US)
 
 
 # The lead's rule, written out per message: the segment of every node that sends or
@@ -189,21 +201,23 @@ def test_bus_load_classic_500k(period: float, bits_per_s: float, load: float) ->
 # Per-tick busy time [us] and load at T = 1 ms (cyclic: 42 frames/s x C):
 # classic 500k, C = 270: single 12 x 270 = 3240 -> 324 % + 42 x 270e-6 = 1.134 % -> 325.134 %
 #   gateway A 8 x 270 = 2160 -> 217.134 %, B 5 x 270 = 1350 -> 136.134 %
-# FD (every frame with the 8-byte SecOC trailer) 500k/2M, C = 163 (SYNC, CMD, NODE_STATUS,
-# FAULT_STATS: 16 bytes) / 205.5 (SENSOR_SAMPLE, PLANT_TRUTH: 24): cyclic 42 x 163 us = 0.6846 %
-#   single 3 x 163 + 3 x 205.5 = 1105.5 -> 110.55 % + 0.6846 % = 111.2346 %
-#   gateway A SYNC, CMD_RX, SAMPLE_TX, TRUTH: 2 x 163 + 2 x 205.5 = 737 -> 74.3846 %
-#   gateway B SYNC, CMD_TX, SAMPLE_RX: 2 x 163 + 205.5 = 531.5 -> 53.8346 %
-# FD 1M/4M, C = 81.5 / 102.75: single 3 x 81.5 + 3 x 102.75 = 552.75 -> 55.275 % + 0.3423 %
+# FD 500k/2M, every frame with its SecOC trailer: C = 163 (SYNC, NODE_STATUS, FAULT_STATS:
+# 16 bytes), 205.5 (PLANT_TRUTH: 24), 185.5 (ACTUATOR_CMD: 20, with the hop MAC), 245.5
+# (SENSOR_SAMPLE: 32, with the hop MAC and 4 padding bytes); cyclic 42 x 163 us = 0.6846 %
+#   single 163 + 205.5 + 2 x 185.5 + 2 x 245.5 = 1230.5 -> 123.05 % + 0.6846 % = 123.7346 %
+#   gateway A SYNC, CMD_RX, SAMPLE_TX, TRUTH: 163 + 185.5 + 245.5 + 205.5 = 799.5 -> 80.6346 %
+#   gateway B SYNC, CMD_TX, SAMPLE_RX: 163 + 185.5 + 245.5 = 594 -> 60.0846 %
+# FD 1M/4M, C = 81.5 / 102.75 / 92.75 / 122.75: single 81.5 + 102.75 + 2 x 92.75
+#   + 2 x 122.75 = 615.25 -> 61.525 % + 0.3423 % = 61.8673 %
 @pytest.mark.parametrize(
     ("dbc", "bitrate", "data", "topology", "expected"),
     [
         (None, 500_000, None, "single", {"CAN": (12, 3240, 3.25134)}),
         (None, 500_000, None, "gateway", {"A": (8, 2160, 2.17134), "B": (5, 1350, 1.36134)}),
-        (FD, 500_000, 2_000_000, "single", {"CAN": (6, 1105.5, 1.112346)}),
-        (FD, 500_000, 2_000_000, "gateway", {"A": (4, 737, 0.743846),
-                                              "B": (3, 531.5, 0.538346)}),
-        (FD, 1_000_000, 4_000_000, "single", {"CAN": (6, 552.75, 0.556173)}),
+        (FD, 500_000, 2_000_000, "single", {"CAN": (6, 1230.5, 1.237346)}),
+        (FD, 500_000, 2_000_000, "gateway", {"A": (4, 799.5, 0.806346),
+                                              "B": (3, 594, 0.600846)}),
+        (FD, 1_000_000, 4_000_000, "single", {"CAN": (6, 615.25, 0.618673)}),
     ],
 )
 def test_topology_load_at_1khz_by_hand(dbc: Path | None, bitrate: int, data: int | None,
@@ -220,21 +234,23 @@ def test_topology_load_at_1khz_by_hand(dbc: Path | None, bitrate: int, data: int
 
 
 def test_fd_1khz_at_500k_2m_fits_70_percent_on_neither_topology() -> None:
-    # One bus: 1105.5 us / (0.7 - 0.006846) = 1.5949 ms; at 100 %: / (1 - 0.006846) = 1.1131 ms
+    # One bus: 1230.5 us / (0.7 - 0.006846) = 1.7752 ms; at 100 %: / (1 - 0.006846) = 1.2390 ms
     load = topology_load(1e-3, 500_000, data_bitrate=2_000_000, dbc_path=FD)["CAN"]
     assert not load.fits
-    assert load.min_period_design_s == pytest.approx(1105.5e-6 / (0.7 - 42 * 163e-6), rel=1e-9)
-    assert load.min_period_s == pytest.approx(1105.5e-6 / (1 - 42 * 163e-6), rel=1e-9)
-    # Gateway: bus A 737 us a tick, 74.4 %: 70 % from 737 / (0.7 - 0.006846) = 1.0633 ms.
+    assert load.min_period_design_s == pytest.approx(1230.5e-6 / (0.7 - 42 * 163e-6), rel=1e-9)
+    assert load.min_period_s == pytest.approx(1230.5e-6 / (1 - 42 * 163e-6), rel=1e-9)
+    # Gateway: bus A 799.5 us a tick, 80.6 %: 70 % from 799.5 / (0.7 - 0.006846) = 1.1534 ms.
     gateway = topology_load(1e-3, 500_000, data_bitrate=2_000_000, topology="gateway",
                             dbc_path=FD)
     assert not gateway["A"].fits and gateway["B"].fits
-    assert gateway["A"].min_period_design_s == pytest.approx(737e-6 / (0.7 - 42 * 163e-6),
+    assert gateway["A"].min_period_design_s == pytest.approx(799.5e-6 / (0.7 - 42 * 163e-6),
                                                              rel=1e-9)
-    # 1 M / 4 Mbit/s: A 2 x 81.5 + 2 x 102.75 = 368.5 us + 42 x 81.5 us/s: 37.19 %.
+    # 1 M / 4 Mbit/s: A 81.5 + 92.75 + 122.75 + 102.75 = 399.75 us + 42 x 81.5 us/s: 40.32 %;
+    # B 81.5 + 92.75 + 122.75 = 297 us: 30.04 %.
     fast = topology_load(1e-3, 1_000_000, data_bitrate=4_000_000, topology="gateway",
                          dbc_path=FD)
-    assert fast["A"].load == pytest.approx(0.3685 + 42 * 81.5e-6, rel=1e-9)
+    assert fast["A"].load == pytest.approx(0.39975 + 42 * 81.5e-6, rel=1e-9)
+    assert fast["B"].load == pytest.approx(0.297 + 42 * 81.5e-6, rel=1e-9)
     assert all(b.fits for b in fast.values())
 
 
@@ -242,8 +258,9 @@ def test_fd_1khz_at_500k_2m_fits_70_percent_on_neither_topology() -> None:
 DOC_FIGURES = (
     "135 bits", "111 bits", "270 µs", "147 bits", "227 bits", "312 bits", "123 µs", "163 µs",
     "205.5 µs", "61.5 µs", "81.5 µs", "102.75 µs", "4.37 %", "33.5 %", "325 %", "3.28 ms",
-    "4.7 ms", "21 870", "167 670", "1 625 670", "217 %", "136 %", "111 %", "74.4 %",
-    "53.8 %", "55.6 %", "37.2 %", "1.59 ms", "1.06 ms",
+    "4.7 ms", "21 870", "167 670", "1 625 670", "217 %", "136 %", "272 bits", "392 bits",
+    "185.5 µs", "245.5 µs", "92.75 µs", "122.75 µs", "124 %", "80.6 %", "60.1 %", "61.9 %",
+    "40.3 %", "30 %", "1.78 ms", "1.15 ms",
 )
 
 
@@ -260,8 +277,8 @@ def test_computed_figures_in_the_docs_match_the_code() -> None:
                                dbc_path=FD)
     single_fd = topology_load(1e-3, 500_000, data_bitrate=2_000_000, dbc_path=FD)["CAN"]
     gateway_1m = topology_load(1e-3, 1_000_000, topology="gateway")
-    for figure in (f"{gateway_fd['A'].min_period_design_s * 1e3:.3g} ms",  # 1.06 ms
-                   f"{single_fd.min_period_s * 1e3:.3g} ms",  # 1.11 ms
+    for figure in (f"{gateway_fd['A'].min_period_design_s * 1e3:.3g} ms",  # 1.15 ms
+                   f"{single_fd.min_period_s * 1e3:.3g} ms",  # 1.24 ms
                    f"{gateway_1m['A'].load * 100:.0f} %"):  # 109 %
         assert figure in text, figure
 

@@ -221,50 +221,55 @@ def test_message_timings_periods() -> None:
 
 def test_fd_gateway_1khz_by_hand() -> None:
     # 500 kbit/s / 2 Mbit/s: tau = 2 us; T = 1 ms; with the SecOC trailer C = 163 us
-    # (8 + 8 bytes: SYNC, ACTUATOR_CMD, NODE_STATUS, FAULT_STATS), 205.5 us (16 + 8 bytes:
-    # SENSOR_SAMPLE, PLANT_TRUTH).
-    # Bus A: SYNC: no hp, B = 205.5 (PLANT_TRUTH), w = 205.5, R = 205.5 + 163 = 368.5.
-    # Bus B: SYNC bridged: J = 368.5 - 163 = 205.5; B = 205.5 (SENSOR_SAMPLE_RX);
-    #   R = 205.5 + 205.5 + 163 = 574.
-    # Bus B: ACTUATOR_CMD_TX (queued at its period start): B = 205.5, hp SYNC (J 205.5):
-    #   w = 205.5 + ceil((w + 205.5 + 2)/1000) 163: 368.5 -> 368.5;  R = 368.5 + 163 = 531.5.
-    # Bus A: ACTUATOR_CMD_RX: J = 531.5 - 163 = 368.5; B = 205.5; w = 205.5 + 163 = 368.5;
-    #   R = 368.5 + 368.5 + 163 = 900.
+    # (8 + 8 bytes: SYNC, NODE_STATUS, FAULT_STATS), 205.5 us (16 + 8: PLANT_TRUTH); the
+    # forwarded ones with the hop MAC: 185.5 us (8 + 12: ACTUATOR_CMD), 245.5 us (16 + 4
+    # padding + 12: SENSOR_SAMPLE).
+    # Bus A: SYNC: no hp, B = 245.5 (SENSOR_SAMPLE_TX), w = 245.5, R = 245.5 + 163 = 408.5.
+    # Bus B: SYNC bridged: J = 408.5 - 163 = 245.5; B = 245.5 (SENSOR_SAMPLE_RX);
+    #   R = 245.5 + 245.5 + 163 = 654.
+    # Bus B: ACTUATOR_CMD_TX (queued at its period start): B = 245.5, hp SYNC (J 245.5):
+    #   w = 245.5 + ceil((w + 245.5 + 2)/1000) 163: 408.5 -> 408.5;  R = 408.5 + 185.5 = 594.
+    # Bus A: ACTUATOR_CMD_RX: J = 594 - 185.5 = 408.5; B = 245.5; w = 245.5 + 163 = 408.5;
+    #   R = 408.5 + 408.5 + 185.5 = 1002.5 > 1000 (it was 900 without the hop MAC).
     res = topology_response_times(1e-3, 500_000, data_bitrate=2_000_000, topology="gateway",
                                   node_events=False, dbc_path=FD)
     a, b = by_name(res["A"]), by_name(res["B"])
-    assert a["SYNC"].response_time_s == pytest.approx(368.5 * US)
-    assert b["SYNC"].jitter_s == pytest.approx(205.5 * US)
-    assert b["SYNC"].response_time_s == pytest.approx(574 * US)
-    assert b["ACTUATOR_CMD_TX"].response_time_s == pytest.approx(531.5 * US)
-    assert a["ACTUATOR_CMD_RX"].jitter_s == pytest.approx(368.5 * US)
-    assert a["ACTUATOR_CMD_RX"].response_time_s == pytest.approx(900 * US)
-    # SENSOR_SAMPLE_TX on A: B = 205.5, hp SYNC, CMD_RX (J 368.5):
-    #   w = 205.5 + ceil((w+2)/1000) 163 + ceil((w+370.5)/1000) 163 = 531.5; R = 737.
-    # SENSOR_SAMPLE_RX on B: J = 737 - 205.5 = 531.5, B = 163, hp SYNC (J 205.5), CMD_TX:
-    #   w = 163 + 163 + 163 = 489; R(0) = 531.5 + 489 + 205.5 = 1226 > 1000; the busy
-    #   period holds Q = 2 instances, R(1) = 531.5 + 694.5 - 1000 + 205.5 = 431.5.
-    assert a["SENSOR_SAMPLE_TX"].response_time_s == pytest.approx(737 * US)
-    assert b["SENSOR_SAMPLE_RX"].response_time_s == pytest.approx(1226 * US)
+    assert a["SYNC"].response_time_s == pytest.approx(408.5 * US)
+    assert b["SYNC"].jitter_s == pytest.approx(245.5 * US)
+    assert b["SYNC"].response_time_s == pytest.approx(654 * US)
+    assert b["ACTUATOR_CMD_TX"].response_time_s == pytest.approx(594 * US)
+    assert a["ACTUATOR_CMD_RX"].jitter_s == pytest.approx(408.5 * US)
+    assert a["ACTUATOR_CMD_RX"].response_time_s == pytest.approx(1002.5 * US)
+    assert a["ACTUATOR_CMD_RX"].reason == "deadline"
+    # SENSOR_SAMPLE_TX on A: B = 205.5 (PLANT_TRUTH), hp SYNC, CMD_RX (J 408.5):
+    #   w = 205.5 + ceil((w+2)/1000) 163 + ceil((w+410.5)/1000) 185.5 = 554; R = 799.5.
+    # SENSOR_SAMPLE_RX on B: J = 799.5 - 245.5 = 554, B = 163, hp SYNC (J 245.5), CMD_TX:
+    #   w = 163 + 163 + 185.5 = 511.5; R = 554 + 511.5 + 245.5 = 1311 > 1000.
+    assert a["SENSOR_SAMPLE_TX"].response_time_s == pytest.approx(799.5 * US)
+    assert b["SENSOR_SAMPLE_RX"].jitter_s == pytest.approx(554 * US)
+    assert b["SENSOR_SAMPLE_RX"].response_time_s == pytest.approx(1311 * US)
     assert b["SENSOR_SAMPLE_RX"].reason == "deadline"
-    # PLANT_TRUTH on A: B = 163, hp SYNC, CMD_RX (J 368.5), SAMPLE_TX:
-    #   w = 163 + 163 + 163 + 205.5 = 694.5 -> CMD_RX twice (ceil(1065/1000) = 2): 857.5;
-    #   R = 857.5 + 205.5 = 1063 > 1000.
-    assert a["PLANT_TRUTH"].response_time_s == pytest.approx(1063 * US)
+    # PLANT_TRUTH on A: B = 163, hp SYNC, CMD_RX (J 408.5), SAMPLE_TX:
+    #   w = 163 + 163 + 185.5 + 245.5 = 757 -> CMD_RX twice (ceil(1167.5/1000) = 2): 942.5;
+    #   R = 942.5 + 205.5 = 1148 > 1000.
+    assert a["PLANT_TRUTH"].response_time_s == pytest.approx(1148 * US)
     late = {r.name for rs in res.values() for r in rs if not r.schedulable}
-    assert late == {"SENSOR_SAMPLE_RX", "PLANT_TRUTH"}
+    assert late == {"ACTUATOR_CMD_RX", "SENSOR_SAMPLE_RX", "PLANT_TRUTH"}
 
 
 def test_fd_single_bus_1khz_by_hand() -> None:
-    # J = 0 everywhere.  SYNC: B = 205.5, R = 368.5.  SENSOR_SAMPLE_TX (0x032): B = 205.5
-    # (PLANT_TRUTH), hp SYNC, CMD_RX, CMD_TX (163 each), SAMPLE_RX (205.5):
-    #   w = 205.5 + 489 + 205.5 = 900;  R = 900 + 205.5 = 1105.5 > 1000 (q = 1, 2 of its
-    #   busy period give 1005.5 and 905.5).  PLANT_TRUTH: hep utilisation
-    #   (3 x 163 + 3 x 205.5) / 1000 = 1.1055 >= 1: overload, and every frame below it.
+    # J = 0 everywhere.  SYNC: B = 245.5, R = 408.5.  ACTUATOR_CMD_RX: B = 245.5, hp SYNC:
+    #   R = 245.5 + 163 + 185.5 = 594.  SENSOR_SAMPLE_RX (0x030): B = 245.5 (SAMPLE_TX), hp
+    #   SYNC, CMD_RX, CMD_TX: w = 245.5 + 163 + 371 = 779.5, R = 779.5 + 245.5 = 1025 > 1000
+    #   (q = 1 of its busy period: 1559 - 1000 + 245.5 = 804.5).  SENSOR_SAMPLE_TX: hep
+    #   utilisation (163 + 2 x 185.5 + 2 x 245.5) / 1000 = 1.025 >= 1: overload, and every
+    #   frame below it.
     plain = by_name(topology_response_times(1e-3, 500_000, data_bitrate=2_000_000,
                                             derive_jitter=False, dbc_path=FD)["CAN"])
-    assert plain["SYNC"].response_time_s == pytest.approx(368.5 * US)
-    assert plain["SENSOR_SAMPLE_TX"].response_time_s == pytest.approx(1105.5 * US)
+    assert plain["SYNC"].response_time_s == pytest.approx(408.5 * US)
+    assert plain["ACTUATOR_CMD_RX"].response_time_s == pytest.approx(594 * US)
+    assert plain["SENSOR_SAMPLE_RX"].response_time_s == pytest.approx(1025 * US)
+    assert plain["SENSOR_SAMPLE_TX"].reason == "overload"
     assert plain["PLANT_TRUTH"].reason == "overload"
     assert math.isinf(plain["PLANT_TRUTH"].response_time_s)
     assert all(plain[n].reason == "overload" for n in plain if n.startswith("NODE_STATUS"))
@@ -272,7 +277,7 @@ def test_fd_single_bus_1khz_by_hand() -> None:
     chained = by_name(topology_response_times(1e-3, 500_000, data_bitrate=2_000_000,
                                               dbc_path=FD)["CAN"])
     assert time.perf_counter() - start < 10
-    assert chained["SYNC"].response_time_s == pytest.approx(368.5 * US)  # above it: exact
+    assert chained["SYNC"].response_time_s == pytest.approx(408.5 * US)  # above it: exact
     assert not chained["SENSOR_SAMPLE_TX"].schedulable
 
 
@@ -318,7 +323,7 @@ def _us(seconds: float) -> str:
 def test_rta_figures_in_the_docs() -> None:
     """The figures the text quotes: hand-checked above, or copied from the tables (drift)."""
     text = DOC.read_text(encoding="utf-8")
-    for figure in ("1 226 µs", "1 063 µs", "3.5 ms", "3.25 ms"):  # by hand, above
+    for figure in ("1 311 µs", "1 148 µs", "1 002.5 µs", "3.5 ms", "3.25 ms"):  # by hand
         assert figure in text, figure
 
     def run(period: float, bitrate: int, data: int | None, topology: str, node_events: bool,
@@ -345,12 +350,21 @@ def test_rta_figures_in_the_docs() -> None:
     ]
     for seconds in figures:
         assert _us(seconds) in text, _us(seconds)
-    # With the SecOC trailer 500 k / 2 M no longer carries 1 kHz: late in both models.
+    # With the SecOC trailer 500 k / 2 M no longer carries 1 kHz: late in both models; with
+    # the hop MAC the command to the plant too.
     assert not fwd["B"]["SENSOR_SAMPLE_RX"].schedulable
+    assert not fwd["A"]["ACTUATOR_CMD_RX"].schedulable
     assert not any(r.schedulable for name, r in chained["A"].items()
                    if name in ("ACTUATOR_CMD_RX", "SENSOR_SAMPLE_TX"))
     assert not single["PLANT_TRUTH"].schedulable
     assert all(r.schedulable for r in classic_chained.values())
-    for node_events in (False, True):  # "At 1 / 4 Mbit/s every frame meets D = T"
-        fast = run(1e-3, 1_000_000, 4_000_000, "gateway", node_events, FD)
-        assert all(r.schedulable for bus in fast.values() for r in bus.values())
+    # "At 1 / 4 Mbit/s every frame meets D = T" with the injector's jitter; chained all but
+    # SENSOR_SAMPLE_RX on B (1 034 µs with the hop MAC)
+    fast = run(1e-3, 1_000_000, 4_000_000, "gateway", False, FD)
+    assert all(r.schedulable for bus in fast.values() for r in bus.values())
+    assert _us(fast["B"]["SENSOR_SAMPLE_RX"].response_time_s) == "656 µs"
+    assert "656 µs" in text
+    fast = run(1e-3, 1_000_000, 4_000_000, "gateway", True, FD)
+    late = {(b, n) for b, bus in fast.items() for n, r in bus.items() if not r.schedulable}
+    assert late == {("B", "SENSOR_SAMPLE_RX")}
+    assert _us(fast["B"]["SENSOR_SAMPLE_RX"].response_time_s) in text

@@ -8,6 +8,8 @@ accepted exactly once).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import can
 import pytest
 from cryptography.hazmat.primitives import cmac
@@ -628,3 +630,21 @@ def test_the_counter_runs_out_with_an_error() -> None:
     sender._tx_counter[0x702] = 2**28  # noqa: SLF001 - the 2**28th frame of a boot
     with pytest.raises(EncodeError, match="counter used up.*boot \\+ 1"):
         sender.encode(NodeStatus(NodeId.SENSOR, NodeState.RUNNING, 0))
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    # CMAC32_HOP on a message with no hop tag: the trailer does not match the profile
+    ('BA_ "SecOCProfile" BO_ 80 1;', 'BA_ "SecOCProfile" BO_ 80 2;',
+     r"PLANT_TRUTH: SECOC_FRESHNESS must be .* bytes 12\.\.15 .*SecOCProfile CMAC32_HOP"),
+    # a hop tag under plain CMAC32
+    ('BA_ "SecOCProfile" BO_ 32 2;', 'BA_ "SecOCProfile" BO_ 32 1;',
+     r"ACTUATOR_CMD_RX: SECOC_HOP_MAC needs SecOCProfile CMAC32_HOP"),
+])
+def test_the_dbc_check_names_a_trailer_unlike_its_profile(tmp_path: Path, old: str, new: str,
+                                                          message: str) -> None:
+    text = FD.read_text(encoding="utf-8")
+    assert old in text
+    path = tmp_path / "bad_fd.dbc"
+    path.write_text(text.replace(old, new), encoding="utf-8")
+    with pytest.raises(ProtocolError, match=message):
+        load_spec(path)

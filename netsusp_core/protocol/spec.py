@@ -1,8 +1,9 @@
 """The protocol as read from the DBC: loaded once with cantools (strict) and validated.
 
 Rules checked: classic or CAN FD frame lengths, standard IDs, fixed point with the range
-inside the bit field, the E2E Profile 11 header, the SecOC trailer (CAN FD), TX/RX twins
-with one layout and data IDs, unique data IDs.  The DBC is package data (``netsusp_dbc`` = ``dbc/``), found by :mod:`importlib.resources`.
+inside the bit field, the E2E Profile 11 header, the SecOC trailer (CAN FD; with the hop
+MAC on the forwarded messages, SecOCProfile CMAC32_HOP), TX/RX twins with one layout, data
+IDs and SecOC profile, unique data IDs.  The DBC is package data (``netsusp_dbc`` = ``dbc/``), found by :mod:`importlib.resources`.
 """
 
 from __future__ import annotations

@@ -120,7 +120,12 @@ class InjectorNode(Node):
                 continue
             stamp = record.stamp
             frame = self.codec.forward(msg)  # None only for a frame the codec let through
-            if not 0 <= stamp <= min(self.last_sync, self.n_ticks - 1) or frame is None:
+            # an authenticated frame (the hop MAC) is the sender's: only the run bounds it;
+            # else a stamp beyond the last SYNC is no sender's (the SYNC is read unverified,
+            # so with keys it must not gate a verified frame)
+            bound = self.n_ticks - 1 if result.authenticated else min(self.last_sync,
+                                                                       self.n_ticks - 1)
+            if not 0 <= stamp <= bound or frame is None:
                 self.out_of_run += 1  # no sender made it: counted, never forwarded
                 return
             self._offer(ch, stamp, msg, frame)

@@ -25,7 +25,8 @@ from netsusp_core.loop import RoadInformation
 from netsusp_core.metrics import RunMetrics
 from netsusp_core.plots import plot_histograms, plot_panels
 from netsusp_core.prediction import offline_prediction
-from netsusp_core.protocol import Codec
+from netsusp_core.protocol import Codec, KeyRing, Security
+from netsusp_core.protocol.secoc import read_key_file
 from netsusp_core.scenario import Mode, Scenario
 from netsusp_core.simulator import BatchResult
 
@@ -164,16 +165,17 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
     if interrupted:  # compare over the ticks the plant did
         prediction = _first_ticks(prediction, done)
     offline = prediction.metrics(scenario.weights)[0]
-    try:
-        launch = json.loads((run_dir / "launch.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        launch = {}
     rel = {k: abs(getattr(bus, k) - getattr(offline, k)) / max(abs(getattr(offline, k)), 1e-300)
            for k in FIGURES}
     frames = buslog.read(run_dir / "bus.log")
     realtime = scenario.mode is Mode.REALTIME
-    latency = (buslog.message_latencies(frames, Codec(scenario.dbc_path),
-                                        scenario.sample_period_s) if realtime else {})
+    try:
+        launch = json.loads((run_dir / "launch.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        launch = {}
+    codec = _reader(scenario, launch.get("keys"))
+    latency = (buslog.message_latencies(frames, codec, scenario.sample_period_s)
+               if realtime else {})
     result = RunResult(
         scenario.name, scenario.mode, scenario.controller, scenario.road_information,
         scenario.seed, bus, offline, rel, plant, controller,
@@ -182,8 +184,17 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
         buslog.frames_per_tick(frames, plant.ticks), latency,
         verdict(scenario, plant, controller, rel["j"]) if realtime else None,
         interrupted, done, tuple(launch.get("restarts", ())),
-        buslog.missing_frames(frames, Codec(scenario.dbc_path)))
+        buslog.missing_frames(frames, codec))
     return result, prediction
+
+
+def _reader(scenario: Scenario, keys: str | None) -> Codec:
+    """The codec that reads bus.log: with the run's keys it verifies every MAC, so that
+    frames someone else sent (forged SYNCs ...) do not enter the figures."""
+    if not keys or not Path(keys).exists():
+        return Codec(scenario.dbc_path)
+    trip, all_keys, _ = read_key_file(keys)
+    return Codec(scenario.dbc_path, Security(KeyRing(trip, all_keys), "plant"))
 
 
 def _first_ticks(prediction: BatchResult, n: int) -> BatchResult:

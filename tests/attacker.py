@@ -109,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         elif a.kind in ("no_key", "bitflip", "control"):
             genuine = {codec.frame_id(n) for n in codec.spec.messages}
             mine: set[tuple[int, bytes]] = set()  # what it sent: never flipped again
+            forged_ticks: set[int] = set()  # the SYNC ticks it forged (it hears them back)
+            last_genuine = -1
             for tick, msg in _sync_ticks(bus, codec, end):
                 if a.kind == "bitflip" and tick is None:
                     data = bytearray(msg.data)
@@ -130,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
                             for frame in codec.encode(rec, identity=identity):
                                 _send(bus, frame, sent, "no_key")
                 elif a.kind == "control" and tick is not None:
+                    if tick in forged_ticks or tick <= last_genuine:
+                        continue  # its own forged SYNC, or a tick it has answered
+                    last_genuine = tick
+                    forged_ticks.add(tick + 50)
                     forged = [SyncRecord(tick + 50, 100_000),
                               NodeStatus(NodeId.PLANT, NodeState.RUNNING, 65535),
                               FaultStats(FaultChannel.SENSOR_TO_CONTROLLER),
@@ -141,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         elif a.kind == "replay":
             assert a.replay is not None, "--replay LOG"
             with can.LogReader(str(a.replay)) as reader:
-                recorded = [m for m in reader if m.channel in (None, a.channel, "vcan0")]
+                recorded = list(reader)  # one bus: vcan0, or udp0 on the udp tier
             # the recorded frames grouped by the SYNC tick they followed
             by_tick: dict[int, list[can.Message]] = {}
             current = -1

@@ -83,6 +83,6 @@ def test_frames_without_the_key_fail_the_mac(summary: dict, kind: str) -> None:
 def test_a_flood_leaves_a_run_that_completes_and_recovers(summary: dict, kind: str) -> None:
     run = summary[kind]
     assert run["rc"] in (0, 4), run["stdout"]  # 4: did not keep time, reported as such
-    assert run["interrupted"] is False and run["ticks"] == 200
+    assert run["interrupted"] is False and run["ticks"] == 300
     assert run["normal_at_end"], "the actuator is not back in NORMAL after the flood"
     assert sum(run["sent"].values()) > 1000

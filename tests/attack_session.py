@@ -68,9 +68,12 @@ def _wait_ticking(run: Path, proc: subprocess.Popen[str], frames: int = 300) -> 
 
 
 def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
-                 *extra: str, replay: Path | None = None) -> dict[str, object]:
-    """One run with ``kind``'s attacker beside it (None: a clean run)."""
-    run_id = kind or "clean"
+                 *extra: str, replay: Path | None = None,
+                 kinds: tuple[str, ...] = (), run_id: str | None = None) -> dict[str, object]:
+    """One run with ``kind``'s attacker beside it (None: a clean run), or with one
+    attacker process per entry of ``kinds`` at once."""
+    run_id = run_id or kind or "clean"
+    kinds = kinds or ((kind,) if kind else ())
     t0 = time.monotonic()
     proc = _launch(out, run_id, scenario, transport, *extra)
     lines: list[str] = []
@@ -81,18 +84,20 @@ def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
         prefix = ["nsenter", f"--net=/proc/{pid}/ns/net"]
         bus = ["--interface", UDP["interface"], "--channel", UDP["channel"], "--bus-kwargs",
                UDP["bus_kwargs"]]
-    attacker = None
-    # on the bus before the loop starts (it waits for SYNCs); a flood once it ticks
-    if kind is not None and (not kind.startswith("flood") or _wait_ticking(out / run_id, proc)):
-        cmd = [*prefix, sys.executable, str(ROOT / "tests" / "attacker.py"), kind, *bus, "--fd",
-               "--out", str(out / f"{kind}.sent.json")]
-        if kind.startswith("flood"):
-            cmd += ["--after", "3", "--seconds", "6"]
-        if replay is not None:
-            cmd += ["--replay", str(replay)]
-        attacker = subprocess.Popen(cmd, cwd=ROOT)
+    attackers = []
+    # on the bus before the loop starts (they wait for SYNCs); a flood once it ticks
+    flood = any(k.startswith("flood") for k in kinds)
+    if kinds and (not flood or _wait_ticking(out / run_id, proc)):
+        for k in kinds:
+            cmd = [*prefix, sys.executable, str(ROOT / "tests" / "attacker.py"), k, *bus,
+                   "--fd", "--out", str(out / f"{run_id}.{k}.sent.json")]
+            if k.startswith("flood"):
+                cmd += ["--after", "3", "--seconds", "6"]
+            if k == "replay" and replay is not None:
+                cmd += ["--replay", str(replay)]
+            attackers.append(subprocess.Popen(cmd, cwd=ROOT))
     rest, _ = proc.communicate(timeout=900)
-    if attacker is not None:
+    for attacker in attackers:
         attacker.terminate()
         try:
             attacker.wait(20)
@@ -100,8 +105,12 @@ def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
             attacker.kill()
     result: dict[str, object] = {"rc": proc.returncode, "wall_s": time.monotonic() - t0,
                                  "stdout": ("".join(lines) + rest)[-3000:]}
-    sent = out / f"{kind}.sent.json"
-    result["sent"] = json.loads(sent.read_text()) if sent.exists() else {}
+    sent: dict[str, int] = {}
+    for k in kinds:
+        path = out / f"{run_id}.{k}.sent.json"
+        for name, n in (json.loads(path.read_text()) if path.exists() else {}).items():
+            sent[name] = sent.get(name, 0) + n
+    result["sent"] = sent
     metrics_path = out / run_id / "metrics.json"
     if metrics_path.exists():
         m = json.loads(metrics_path.read_text())
@@ -127,12 +136,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("out", type=Path)
     ap.add_argument("--transport", default="socketcan", choices=["socketcan", "udp"])
     ap.add_argument("--only", nargs="*", choices=ATTACKS, default=list(ATTACKS))
+    ap.add_argument("--combined", action="store_true", help="two attacked runs instead of "
+                    "one per attack: every lockstep attacker at once, then both floods (the "
+                    "VM: each run costs a minute of start-up)")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     keys = a.out / "hil.keys.json"  # one key file for every run, as on a HIL rig
     new_key_file(keys, secrets.token_bytes, force=True)  # as `netsusp keygen` does
     summary: dict[str, object] = {"transport": a.transport}
     summary["clean"] = attacked_run(a.out, None, LOCKSTEP, a.transport, "--keys", str(keys))
+    if a.combined:
+        lock = tuple(k for k in a.only if not k.startswith("flood"))
+        floods = tuple(k for k in a.only if k.startswith("flood"))
+        summary["lockstep_all"] = attacked_run(
+            a.out, None, LOCKSTEP, a.transport, "--keys", str(keys), kinds=lock,
+            run_id="lockstep_all", replay=a.out / "clean" / "bus.log")
+        summary["flood_all"] = attacked_run(a.out, None, REALTIME, a.transport, "--keys",
+                                            str(keys), kinds=floods, run_id="flood_all")
+        (a.out / "summary.json").write_text(json.dumps(summary, indent=1))
+        return 0
     for kind in a.only:
         scenario = REALTIME if kind.startswith("flood") else LOCKSTEP
         summary[kind] = attacked_run(

@@ -35,6 +35,8 @@ def _session(transport: str) -> dict:
     out = ROOT / "results" / f"test-attacks-{transport}-{uuid.uuid4().hex[:8]}"
     cmd = [sys.executable, str(ROOT / "tests" / "attack_session.py"), str(out),
            "--transport", transport]
+    if transport == "socketcan":  # every attack, in two runs: each VM run starts slowly
+        cmd.append("--combined")
     if transport == "socketcan" and socketcan_state("vcan0") != "ok":
         if shutil.which("qemu-system-x86_64") is None:
             if os.environ.get("CI"):
@@ -46,10 +48,16 @@ def _session(transport: str) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-@pytest.fixture(scope="module", params=[
-    pytest.param("socketcan", marks=pytest.mark.vcan), "udp"])
-def summary(request: pytest.FixtureRequest) -> dict:
-    return _session(request.param)
+@pytest.fixture(scope="module")
+def summary() -> dict:
+    """One run per attack on the udp tier (native speed)."""
+    return _session("udp")
+
+
+@pytest.fixture(scope="module")
+def socketcan() -> dict:
+    """On real SocketCAN: every lockstep attacker beside one run, both floods beside one."""
+    return _session("socketcan")
 
 
 def _rejected(run: dict, reasons: tuple[str, ...] = SECURITY) -> int:
@@ -86,3 +94,25 @@ def test_a_flood_leaves_a_run_that_completes_and_recovers(summary: dict, kind: s
     assert run["interrupted"] is False and run["ticks"] == 300
     assert run["normal_at_end"], "the actuator is not back in NORMAL after the flood"
     assert sum(run["sent"].values()) > 1000
+
+
+@pytest.mark.vcan
+def test_on_socketcan_every_attack_at_once_leaves_the_run_equal_to_offline(
+        socketcan: dict) -> None:
+    clean, run = socketcan["clean"], socketcan["lockstep_all"]
+    assert clean["rc"] == 0 and max(clean["rel_diff"].values()) <= 1e-9, clean["stdout"]
+    assert run["rc"] == 0, run["stdout"]
+    for kind in LOCKSTEP_ATTACKS:  # every attacker was on the bus
+        assert run["sent"].get(kind, 0) > 20, (kind, run["sent"])
+    assert max(run["rel_diff"].values()) <= 1e-9, run["rel_diff"]
+    assert run["failsafe_episodes"] == clean["failsafe_episodes"]
+    assert _rejected(run, ("BAD_MAC",)) > 0
+
+
+@pytest.mark.vcan
+def test_on_socketcan_floods_leave_a_run_that_completes_and_recovers(socketcan: dict) -> None:
+    run = socketcan["flood_all"]
+    assert run["rc"] in (0, 4), run["stdout"]
+    assert run["interrupted"] is False and run["ticks"] == 300
+    assert run["normal_at_end"], "the actuator is not back in NORMAL after the floods"
+    assert run["sent"].get("flood0", 0) > 1000 and run["sent"].get("flood_rx", 0) > 1000

@@ -48,6 +48,9 @@ log = logging.getLogger("netsusp.nodes")
 
 #: A node that sees neither a frame nor progress for this long gives up [s].
 BARRIER_TIMEOUT_S = 30.0
+#: Frames read per drain at most: under a flood a node still runs its stage and sends its
+#: heartbeat between batches (the rest wait in the socket).
+DRAIN_LIMIT = 512
 #: Rejections that mean a frame did not authenticate (SecOC), logged as intrusions.
 INTRUSION = frozenset({Rejection.BAD_MAC, Rejection.REPLAYED, Rejection.STALE})
 #: Version of the node reports' JSON layout.
@@ -281,8 +284,10 @@ class Node:
         handled = 0
         if first is not None:
             handled += self._handle(*first)
-        for bus, msg in self.receiver.pending():
+        for read, (bus, msg) in enumerate(self.receiver.pending(), 1):
             handled += self._handle(bus, msg)
+            if read >= DRAIN_LIMIT:  # a flood: let the stage and the heartbeat run too
+                break
         return handled
 
     def _handle(self, bus: can.BusABC, msg: can.Message) -> int:

@@ -95,6 +95,8 @@ def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
                 cmd += ["--after", "3", "--seconds", "6"]
             if k == "replay" and replay is not None:
                 cmd += ["--replay", str(replay)]
+            if len(kinds) > 1 and k in ("random", "bitflip"):
+                cmd += ["--rate", "50"]  # together the attackers must not be a flood
             attackers.append(subprocess.Popen(cmd, cwd=ROOT))
     rest, _ = proc.communicate(timeout=900)
     for attacker in attackers:

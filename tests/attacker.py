@@ -86,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--after", type=float, default=0.0, help="flood: start after S seconds")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--rate", type=float, default=500.0, help="random, bitflip: frames/s at "
+                    "most")
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
@@ -105,14 +107,18 @@ def main(argv: list[str] | None = None) -> int:
                                     is_extended_id=False, data=rng.bytes(n), is_fd=fd,
                                     bitrate_switch=fd)
                 _send(bus, frame, sent, "random")
-                time.sleep(0.002)
+                time.sleep(1.0 / a.rate)
         elif a.kind in ("no_key", "bitflip", "control"):
             genuine = {codec.frame_id(n) for n in codec.spec.messages}
             mine: set[tuple[int, bytes]] = set()  # what it sent: never flipped again
             forged_ticks: set[int] = set()  # the SYNC ticks it forged (it hears them back)
             last_genuine = -1
+            next_flip = 0.0
             for tick, msg in _sync_ticks(bus, codec, end):
                 if a.kind == "bitflip" and tick is None:
+                    if time.monotonic() < next_flip:
+                        continue  # at most --rate flips a second
+                    next_flip = time.monotonic() + 1.0 / a.rate
                     data = bytearray(msg.data)
                     if (not data or msg.arbitration_id not in genuine
                             or (msg.arbitration_id, bytes(data)) in mine):

@@ -43,7 +43,8 @@ def _session(transport: str) -> dict:
                 pytest.fail("no SocketCAN and no qemu: CI must install qemu")
             pytest.skip("no SocketCAN here and qemu is not installed (scripts/ci_install.sh)")
         cmd = [str(ROOT / "scripts" / "vcan_vm.sh"), *cmd]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=2400)
+    env = {**os.environ, "NETSUSP_VM_TIMEOUT": "2700"}  # three runs under emulation
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=2800, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads((out / "summary.json").read_text())
 

@@ -2,7 +2,12 @@
 
 A scenario fixes the plant reading, the road, the sample period, both channels, the
 controller, the seed and the duration.  Validation happens before anything runs;
-every error names the key and the reason (:class:`ScenarioError`, a ValueError).
+every error is one line that starts with the dotted key and gives the value and the
+limit (:class:`ScenarioError`, a ValueError): ``sensor_to_controller.delay_bound_s: must be
+a whole number of sample periods (T = 0.1 s), got 0.05 = 0.5 samples``.  The limits
+(names, periods, run length, delay bounds, outages, file size) and why: docs/nodes.md,
+*What a scenario may ask for*.  :func:`load_scenario` also computes the design once, so
+that a scenario whose design fails is refused too.
 
 Example (``scenarios/table2_a.toml``)::
 

@@ -6,9 +6,10 @@ Each packet's fate (dropped, delayed, a bit flipped, duplicated) is netsusp_core
 says what was done; in lockstep one per channel and tick ends that phase (docs/nodes.md).
 
 A frame that passed the codec but whose stamp no sender can have made -- outside the run,
-or beyond the last SYNC the plant sent (a sample or a command of tick k follows SYNC(k) on
-the bus) -- is not offered to the network: it would move a channel's phase ahead of the
-plant (in lockstep, FAULT_STATS barriers for ticks not run yet).  It is counted as
+or beyond both the last SYNC seen (a sample or a command of tick k follows SYNC(k) on the
+bus) and the channel's next packet (its last one + 1: a lost SYNC stalls nothing) -- is
+not offered to the network: it would move a channel's phase ahead of the plant (in
+lockstep, FAULT_STATS barriers for ticks not run yet).  It is counted as
 ``STAMP_OUT_OF_RUN`` among the report's rejections.
 
     netsusp-injector --scenario scenarios/table2_a.toml -c vcan0 [--gateway-channel vcan1]
@@ -97,7 +98,8 @@ class InjectorNode(Node):
         self.state = NodeState.RUNNING
         #: The highest tick of a SYNC seen: no genuine packet is stamped beyond it.
         self.last_sync = 0
-        #: Packet frames decoded but not offered: stamp outside [0, N) or beyond last_sync.
+        #: Packet frames decoded but not offered: stamp outside [0, N), or beyond both
+        #: last_sync and the channel's last packet + 1.
         self.out_of_run = 0
         self.last_packet_at = -float("inf")  # when the last packet frame came [s]
 
@@ -120,7 +122,8 @@ class InjectorNode(Node):
                 continue
             stamp = record.stamp
             frame = self.codec.forward(msg)  # None only for a frame the codec let through
-            if not 0 <= stamp <= min(self.last_sync, self.n_ticks - 1) or frame is None:
+            newest = min(max(self.last_sync, ch.done + 1), self.n_ticks - 1)
+            if not 0 <= stamp <= newest or frame is None:
                 self.out_of_run += 1  # no sender made it: counted, never forwarded
                 return
             self._offer(ch, stamp, msg, frame)

@@ -6,7 +6,7 @@ one): random IDs (those the node reads, others, extended ones), lengths, payload
 types, classic and CAN FD; genuine frames with bits flipped; and genuine frames with a
 valid E2E header carrying absurd values (stamps and ticks far in the future or past,
 beyond the run, every signal at its DBC limits).  Seeded (numpy Generator) and, for raw
-frames, hypothesis.  For each frame: no exception, and either the node accepted it
+frames, hypothesis; CAN FD also with SecOC keys (every frame signed and verified).  For each frame: no exception, and either the node accepted it
 (:meth:`Node.on_record` ran) or exactly one rejection was counted; a frame of an ID the
 node does not read is dropped uncounted (as the kernel's filter would).  Accepted packet
 frames are accounted for too: the plant's buffer 2 (or its count of invalid commands),
@@ -33,7 +33,9 @@ from netsusp_core.protocol import (
     DecodeResult,
     FaultChannel,
     FaultStats,
+    KeyRing,
     Record,
+    Security,
     SyncRecord,
     p11_crc,
 )
@@ -49,6 +51,14 @@ from netsusp_nodes.sensor import SensorNode
 DATA = Path(__file__).parent / "data" / "scenarios" / "valid"
 SCENARIOS = {"classic-lockstep": load_scenario(DATA / "fuzz_lockstep.toml"),
              "fd-realtime": load_scenario(DATA / "fuzz_fd_realtime.toml")}
+#: The configurations: a scenario and whether the nodes hold SecOC keys (CAN FD only).
+CONFIGS = {"classic-lockstep": ("classic-lockstep", False),
+           "fd-realtime": ("fd-realtime", False),
+           "fd-realtime-secoc": ("fd-realtime", True)}
+#: One made-up 128-bit key per node (never a real one) and the trip counter.
+KEYS = {"plant": bytes(range(16)), "sensor": bytes(range(16, 32)),
+        "controller": bytes(range(32, 48)), "injector": bytes(range(48, 64))}
+TRIP = 3
 NODES: tuple[type[Node], ...] = (PlantNode, SensorNode, ControllerNode, InjectorNode)
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 FRAMES_PER_PHASE = 1500
@@ -71,14 +81,15 @@ def _no_age() -> float:
 class Harness:
     """One node on a virtual bus, a spy on what it accepts, and its rejection counts."""
 
-    def __init__(self, cls: type[Node], scenario: Scenario) -> None:
+    def __init__(self, cls: type[Node], scenario: Scenario, secoc: bool = False) -> None:
         self.scenario, self.time = scenario, FakeTime()
         self.channel = f"fuzz-{uuid.uuid4().hex}"
         self.bus = can.Bus(interface="virtual", channel=self.channel)
         clock: Clock = (RealtimeClock(scenario.sample_period_s, self.time, wall_fn=_no_age)
                         if scenario.mode is Mode.REALTIME else
                         LockstepClock(self.time, wall_fn=_no_age))
-        self.node = cls(self.bus, scenario, clock)
+        self.node = cls(self.bus, scenario, clock, security=_security(cls.node_id.name)
+                        if secoc else None)
         self.accepted: list[DecodeResult] = []
         on_record = self.node.on_record
 
@@ -87,9 +98,15 @@ class Harness:
             on_record(record, result, msg)
 
         self.node.on_record = spy  # type: ignore[method-assign]
-        self.sender = Codec(scenario.dbc_path)  # genuine frames, with a sender's E2E counters
+        # genuine frames: each message from its sender's codec (its E2E counters, its key)
+        self.senders = {node: Codec(scenario.dbc_path, _security(node) if secoc else None)
+                        for node in KEYS}
+        self.sender = self.senders["plant"]
         self.wanted = self.node.receiver.wanted
         self.fed = 0
+
+    def sender_of(self, m: MessageSpec) -> Codec:
+        return self.senders[m.senders[0].lower()]
 
     def rejected(self) -> int:
         return sum(self.node.codec.rejected.values())
@@ -178,7 +195,7 @@ def genuine_frame(rng: np.random.Generator, h: Harness, messages: list[MessageSp
     m = messages[int(rng.integers(len(messages)))]
     values = {s.name: _value(rng, s, h.scenario.n_ticks) for s in m.payload_signals}
     try:
-        return h.sender.encode_signals(m.name, values)
+        return h.sender_of(m).encode_signals(m.name, values)
     except EncodeError:
         return None
 
@@ -204,11 +221,16 @@ def _frames(rng: np.random.Generator, h: Harness,
 
 
 # ------------------------------------------------------------------------- tests
-@pytest.fixture(params=[(cls, name) for name in SCENARIOS for cls in NODES],
-                ids=[f"{cls.__name__}-{name}" for name in SCENARIOS for cls in NODES])
+def _security(node: str) -> Security:
+    return Security(KeyRing.for_node(TRIP, KEYS, node.lower()), node.lower())
+
+
+@pytest.fixture(params=[(cls, name) for name in CONFIGS for cls in NODES],
+                ids=[f"{cls.__name__}-{name}" for name in CONFIGS for cls in NODES])
 def harness(request: pytest.FixtureRequest) -> Iterator[Harness]:
     cls, name = request.param
-    h = Harness(cls, SCENARIOS[name])
+    scenario, secoc = CONFIGS[name]
+    h = Harness(cls, SCENARIOS[scenario], secoc)
     try:
         yield h
     finally:
@@ -284,7 +306,8 @@ def test_hypothesis_frames(cls: type[Node]) -> None:
 def test_a_forged_stamp_opens_no_phase_of_the_injector() -> None:
     """A valid command frame stamped 25 before the plant's SYNC(1): in lockstep the
     injector would have sent FAULT_STATS barriers for ticks 0..25 (the plant would have
-    run them without a command); it is counted instead, and tick 0 goes on as usual."""
+    run them without a command); it is counted instead, tick 0 goes on as usual, and so
+    does tick 1 when its SYNC was lost."""
     h = Harness(InjectorNode, SCENARIOS["classic-lockstep"])
     peer = can.Bus(interface="virtual", channel=h.channel)
     rx = Codec(h.scenario.dbc_path)
@@ -298,15 +321,20 @@ def test_a_forged_stamp_opens_no_phase_of_the_injector() -> None:
             return out
 
         assert h.node.n_ticks == 30
-        (forged,) = h.sender.encode(ActuatorCommand(25, 1.0))
+        (forged,) = h.senders["controller"].encode(ActuatorCommand(25, 1.0))
         h.feed(forged)
         assert barriers() == [] and h.node.out_of_run == 1
         assert h.node.report().rejected == {STAMP_OUT_OF_RUN: 1}
-        for record in (SyncRecord(0, 100_000), ActuatorCommand(0, 1.0)):
-            (frame,) = h.sender.encode(record)
+        for sender, record in (("plant", SyncRecord(0, 100_000)),
+                               ("controller", ActuatorCommand(0, 1.0))):
+            (frame,) = h.senders[sender].encode(record)
             h.feed(frame)
         assert [b.channel for b in barriers()] == [FaultChannel.CONTROLLER_TO_ACTUATOR]
         assert h.node.out_of_run == 1
+        (lost_sync,) = h.senders["controller"].encode(ActuatorCommand(1, 1.0))
+        h.feed(lost_sync)  # SYNC(1) lost on the way: the channel's next packet still goes
+        assert [b.channel for b in barriers()] == [FaultChannel.CONTROLLER_TO_ACTUATOR]
+        assert h.node.out_of_run == 1 and h.node.channels[1].done == 1
     finally:
         peer.shutdown()
         h.close()

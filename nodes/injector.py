@@ -6,17 +6,19 @@ Each packet's fate (dropped, delayed, a bit flipped, duplicated) is netsusp_core
 says what was done; in lockstep one per channel and tick ends that phase (docs/nodes.md).
 
 A frame that passed the codec but whose stamp no sender can have made -- outside the run,
-or beyond both the last SYNC seen (a sample or a command of tick k follows SYNC(k) on the
-bus) and the channel's next packet (its last one + 1: a lost SYNC stalls nothing) -- is
-not offered to the network: it would move a channel's phase ahead of the plant (in
-lockstep, FAULT_STATS barriers for ticks not run yet).  It is counted as
-``STAMP_OUT_OF_RUN`` among the report's rejections.
+or beyond the plant's tick as the injector can bound it -- is not offered to the network:
+it would move a channel's phase ahead of the plant (in lockstep, FAULT_STATS barriers for
+ticks not run yet).  The bound (:meth:`InjectorNode.newest`): the last SYNC seen (a sample
+or a command of tick k follows SYNC(k) on the bus), or the channel's last packet + 1 (a
+lost SYNC stalls nothing), or in realtime the last SYNC plus the periods since it came.
+Such a frame is counted as ``STAMP_OUT_OF_RUN`` among the report's rejections.
 
     netsusp-injector --scenario scenarios/table2_a.toml -c vcan0 [--gateway-channel vcan1]
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -96,10 +98,10 @@ class InjectorNode(Node):
         self.jitter_rng = stream_rng(sc.seed, "realtime_jitter")
         self.stats_period_s = (self.codec.spec.message("FAULT_STATS").cycle_time_ms or 1000) / 1e3
         self.state = NodeState.RUNNING
-        #: The highest tick of a SYNC seen: no genuine packet is stamped beyond it.
+        #: The highest tick of a SYNC seen, and when it came (this clock's time).
         self.last_sync = 0
-        #: Packet frames decoded but not offered: stamp outside [0, N), or beyond both
-        #: last_sync and the channel's last packet + 1.
+        self.last_sync_at: float | None = None
+        #: Packet frames decoded but not offered: stamp outside [0, :meth:`newest`].
         self.out_of_run = 0
         self.last_packet_at = -float("inf")  # when the last packet frame came [s]
 
@@ -113,8 +115,8 @@ class InjectorNode(Node):
                 self.send([msg], self.controller_bus)
             elif result.message in TO_PLANT_SIDE and self.rx_bus is self.controller_bus:
                 self.send([msg], self.bus)
-        if isinstance(record, SyncRecord):
-            self.last_sync = max(self.last_sync, record.tick)
+        if isinstance(record, SyncRecord) and record.tick >= self.last_sync:
+            self.last_sync, self.last_sync_at = record.tick, self.clock.arrival(msg.timestamp)
         if not isinstance(record, SamplePart | ActuatorCommand):
             return
         for ch in self.channels:
@@ -122,8 +124,7 @@ class InjectorNode(Node):
                 continue
             stamp = record.stamp
             frame = self.codec.forward(msg)  # None only for a frame the codec let through
-            newest = min(max(self.last_sync, ch.done + 1), self.n_ticks - 1)
-            if not 0 <= stamp <= newest or frame is None:
+            if not 0 <= stamp <= self.newest(ch) or frame is None:
                 self.out_of_run += 1  # no sender made it: counted, never forwarded
                 return
             self._offer(ch, stamp, msg, frame)
@@ -131,6 +132,16 @@ class InjectorNode(Node):
             if result.message == ch.messages[-1]:  # a packet's frames come in order
                 ch.done = max(ch.done, stamp)
                 self.tick = max(self.tick, self.channels[-1].done)
+
+    def newest(self, ch: Channel) -> int:
+        """The highest stamp a sender on ``ch`` can have made by now: the last SYNC seen,
+        the channel's last packet + 1, and in realtime the last SYNC plus the periods
+        since it came (+ 1); never beyond the run's last tick."""
+        newest = max(self.last_sync, ch.done + 1)
+        if self.clock.realtime and self.last_sync_at is not None:
+            periods = (self.clock.now() - self.last_sync_at) / self.scenario.sample_period_s
+            newest = max(newest, self.last_sync + math.floor(periods) + 1)
+        return min(newest, self.n_ticks - 1)
 
     def _offer(self, ch: Channel, stamp: int, msg: can.Message, frame: can.Message) -> None:
         if ch.jitter[0] != stamp:  # a packet's frames come one after the other

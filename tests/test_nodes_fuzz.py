@@ -338,3 +338,28 @@ def test_a_forged_stamp_opens_no_phase_of_the_injector() -> None:
     finally:
         peer.shutdown()
         h.close()
+
+
+def test_in_realtime_the_bound_moves_with_the_time_since_the_last_sync() -> None:
+    """Realtime: the plant ticks every T whether or not its SYNCs reach the injector; a
+    stamp is possible up to the last SYNC's tick plus the periods since it came (+ 1)."""
+    h = Harness(InjectorNode, SCENARIOS["fd-realtime"])
+    T = h.scenario.sample_period_s
+    try:
+        (sync,) = h.senders["plant"].encode(SyncRecord(5, round(T * 1e6)))
+        h.feed(sync)  # arrives at t (the harness moves the clock by T/7 per frame)
+        at = h.time.t
+
+        def command(stamp: int) -> can.Message:
+            (frame,) = h.senders["controller"].encode(ActuatorCommand(stamp, 1.0))
+            return frame
+
+        h.feed(command(7))  # t + T/7: the plant can be at tick 6, not 7
+        assert h.node.out_of_run == 1
+        h.time.t = at + 2 * T  # t + 2T + T/7: tick 7 (or 8) may be running
+        h.feed(command(7))
+        assert h.node.out_of_run == 1 and h.node.channels[1].done == 7
+        h.feed(command(40))  # far ahead of any time since
+        assert h.node.out_of_run == 2
+    finally:
+        h.close()

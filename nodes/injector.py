@@ -10,8 +10,9 @@ or beyond the plant's tick as the injector can bound it -- is not offered to the
 it would move a channel's phase ahead of the plant (in lockstep, FAULT_STATS barriers for
 ticks not run yet).  The bound (:meth:`InjectorNode.newest`): the last SYNC seen (a sample
 or a command of tick k follows SYNC(k) on the bus), or the channel's last packet + 1 (a
-lost SYNC stalls nothing), or in realtime the last SYNC plus the periods since it came.
-Such a frame is counted as ``STAMP_OUT_OF_RUN`` among the report's rejections.
+lost SYNC stalls nothing), or in realtime the last SYNC plus the periods since it came; a
+frame the injector authenticated (SecOC's hop MAC) is bounded by the run only.  Such a
+frame is counted as ``STAMP_OUT_OF_RUN`` among the report's rejections.
 
     netsusp-injector --scenario scenarios/table2_a.toml -c vcan0 [--gateway-channel vcan1]
 """
@@ -124,7 +125,11 @@ class InjectorNode(Node):
                 continue
             stamp = record.stamp
             frame = self.codec.forward(msg)  # None only for a frame the codec let through
-            if not 0 <= stamp <= self.newest(ch) or frame is None:
+            # an authenticated frame (the hop MAC) is the sender's: only the run bounds it;
+            # else a stamp beyond what the plant can have reached is no sender's (the SYNC
+            # is read unverified, so with keys it must not gate a verified frame)
+            bound = self.n_ticks - 1 if result.authenticated else self.newest(ch)
+            if not 0 <= stamp <= bound or frame is None:
                 self.out_of_run += 1  # no sender made it: counted, never forwarded
                 return
             self._offer(ch, stamp, msg, frame)

@@ -6,16 +6,20 @@ Each packet's fate (dropped, delayed, a bit flipped, duplicated) is netsusp_core
 says what was done; in lockstep one per channel and tick ends that phase (docs/nodes.md).
 
 A frame that passed the codec but whose stamp no sender can have made -- outside the run,
-or beyond the last SYNC the plant sent (a sample or a command of tick k follows SYNC(k) on
-the bus) -- is not offered to the network: it would move a channel's phase ahead of the
-plant (in lockstep, FAULT_STATS barriers for ticks not run yet).  It is counted as
-``STAMP_OUT_OF_RUN`` among the report's rejections.
+or beyond the plant's tick as the injector can bound it -- is not offered to the network:
+it would move a channel's phase ahead of the plant (in lockstep, FAULT_STATS barriers for
+ticks not run yet).  The bound (:meth:`InjectorNode.newest`): the last SYNC seen (a sample
+or a command of tick k follows SYNC(k) on the bus), or the channel's last packet + 1 (a
+lost SYNC stalls nothing), or in realtime the last SYNC plus the periods since it came; a
+frame the injector authenticated (SecOC's hop MAC) is bounded by the run only.  Such a
+frame is counted as ``STAMP_OUT_OF_RUN`` among the report's rejections.
 
     netsusp-injector --scenario scenarios/table2_a.toml -c vcan0 [--gateway-channel vcan1]
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -95,9 +99,10 @@ class InjectorNode(Node):
         self.jitter_rng = stream_rng(sc.seed, "realtime_jitter")
         self.stats_period_s = (self.codec.spec.message("FAULT_STATS").cycle_time_ms or 1000) / 1e3
         self.state = NodeState.RUNNING
-        #: The highest tick of a SYNC seen: no genuine packet is stamped beyond it.
+        #: The highest tick of a SYNC seen, and when it came (this clock's time).
         self.last_sync = 0
-        #: Packet frames decoded but not offered: stamp outside [0, N) or beyond last_sync.
+        self.last_sync_at: float | None = None
+        #: Packet frames decoded but not offered: stamp outside [0, :meth:`newest`].
         self.out_of_run = 0
         self.last_packet_at = -float("inf")  # when the last packet frame came [s]
 
@@ -111,8 +116,8 @@ class InjectorNode(Node):
                 self.send([msg], self.controller_bus)
             elif result.message in TO_PLANT_SIDE and self.rx_bus is self.controller_bus:
                 self.send([msg], self.bus)
-        if isinstance(record, SyncRecord):
-            self.last_sync = max(self.last_sync, record.tick)
+        if isinstance(record, SyncRecord) and record.tick >= self.last_sync:
+            self.last_sync, self.last_sync_at = record.tick, self.clock.arrival(msg.timestamp)
         if not isinstance(record, SamplePart | ActuatorCommand):
             return
         for ch in self.channels:
@@ -121,10 +126,9 @@ class InjectorNode(Node):
             stamp = record.stamp
             frame = self.codec.forward(msg)  # None only for a frame the codec let through
             # an authenticated frame (the hop MAC) is the sender's: only the run bounds it;
-            # else a stamp beyond the last SYNC is no sender's (the SYNC is read unverified,
-            # so with keys it must not gate a verified frame)
-            bound = self.n_ticks - 1 if result.authenticated else min(self.last_sync,
-                                                                       self.n_ticks - 1)
+            # else a stamp beyond what the plant can have reached is no sender's (the SYNC
+            # is read unverified, so with keys it must not gate a verified frame)
+            bound = self.n_ticks - 1 if result.authenticated else self.newest(ch)
             if not 0 <= stamp <= bound or frame is None:
                 self.out_of_run += 1  # no sender made it: counted, never forwarded
                 return
@@ -133,6 +137,16 @@ class InjectorNode(Node):
             if result.message == ch.messages[-1]:  # a packet's frames come in order
                 ch.done = max(ch.done, stamp)
                 self.tick = max(self.tick, self.channels[-1].done)
+
+    def newest(self, ch: Channel) -> int:
+        """The highest stamp a sender on ``ch`` can have made by now: the last SYNC seen,
+        the channel's last packet + 1, and in realtime the last SYNC plus the periods
+        since it came (+ 1); never beyond the run's last tick."""
+        newest = max(self.last_sync, ch.done + 1)
+        if self.clock.realtime and self.last_sync_at is not None:
+            periods = (self.clock.now() - self.last_sync_at) / self.scenario.sample_period_s
+            newest = max(newest, self.last_sync + math.floor(periods) + 1)
+        return min(newest, self.n_ticks - 1)
 
     def _offer(self, ch: Channel, stamp: int, msg: can.Message, frame: can.Message) -> None:
         if ch.jitter[0] != stamp:  # a packet's frames come one after the other

@@ -91,8 +91,8 @@ def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
         for k in kinds:
             cmd = [*prefix, sys.executable, str(ROOT / "tests" / "attacker.py"), k, *bus,
                    "--fd", "--out", str(out / f"{run_id}.{k}.sent.json")]
-            if k.startswith("flood"):
-                cmd += ["--after", "3", "--seconds", "6"]
+            if k.startswith("flood"):  # at once: in the VM the attacker starts slowly
+                cmd += ["--after", "0", "--seconds", "6"]
             if k == "replay" and replay is not None:
                 cmd += ["--replay", str(replay)]
             if len(kinds) > 1 and k in ("random", "bitflip"):
@@ -125,11 +125,12 @@ def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
         result["ticks"] = m["plant"]["ticks"]
         result["interrupted"] = m["interrupted"]
     ts = out / run_id / "timeseries.csv"
-    if ts.exists():  # the actuator's mode over the last third of the run (recovered?)
+    if ts.exists():  # the actuator's mode over the run's last 30 ticks (recovered?)
         rows = ts.read_text().splitlines()
         col = rows[0].split(",").index("actuator_mode")
-        tail = [float(r.split(",")[col]) for r in rows[1 + 2 * (len(rows) - 1) // 3:]]
-        result["normal_at_end"] = all(v == 0 for v in tail)
+        modes = [int(float(r.split(",")[col])) for r in rows[1:]]
+        result["normal_at_end"] = all(v == 0 for v in modes[-30:])
+        result["failsafe_at"] = [i for i, v in enumerate(modes) if v]
     return result
 
 

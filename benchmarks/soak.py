@@ -23,6 +23,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -91,11 +92,15 @@ def lockstep(ticks: int, tmp: Path) -> dict[str, object]:
     results, run = tmp / "lockstep", tmp / "lockstep" / "run"
     t0 = time.monotonic()
     proc = _launch(sc_path, results)
-    est_bytes = ticks * 14 * 44  # about 14 frames of ~44 bytes a tick
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")),  # type: ignore[union-attr]
+                              daemon=True)
+    reader.start()
     rss: dict[str, list[int]] = {}
     marks = [0.10, 0.95]
     while proc.poll() is None:
-        frac = _progress(run) / est_bytes
+        done = [int(m.group(1)) for m in map(re.compile(r"^tick +(\d+)/").match, lines[-5:]) if m]
+        frac = (done[-1] if done else 0) / ticks  # the launcher's own progress lines
         if marks and frac >= marks[0]:
             marks.pop(0)
             for node, pid in _pids(run).items():
@@ -103,7 +108,8 @@ def lockstep(ticks: int, tmp: Path) -> dict[str, object]:
                     rss.setdefault(node, []).append(kib)
             sys.stderr.write(f"soak lockstep: {100 * frac:.0f} %, rss {rss}\n")
         time.sleep(2.0)
-    out = proc.stdout.read() if proc.stdout else ""
+    reader.join(30)
+    out = "".join(lines)
     wall = time.monotonic() - t0
     metrics = json.loads((run / "metrics.json").read_text())
     codec = Codec(load_scenario(sc_path).dbc_path)

@@ -56,6 +56,8 @@ NODES = ("sensor", "controller", "injector", "plant")
 #: A running node whose NODE_STATUS heartbeat (every 100 ms, the DBC's cycle time) has
 #: not been seen for this long is hung [s].
 HEARTBEAT_TIMEOUT_S = 1.0
+#: With no frame at all on the bus for this long, silences count in wall time [s].
+QUIET_BUS_S = 5.0
 #: A node not heard this long after the first node's heartbeat never started [s]
 #: (the plant waits as long for its peers: netsusp_nodes.base.BARRIER_TIMEOUT_S).
 STARTUP_GRACE_S = 30.0
@@ -180,22 +182,28 @@ class Progress(can.Listener):
         self._ids = {self.codec.frame_id("FAULT_STATS"), self._truth_id, *self._status}
         #: Per node: (monotonic time [s], tick, state) of its last NODE_STATUS.
         self.heartbeat: dict[NodeId, tuple[float, int, NodeState]] = {}
-        self.first_heartbeat: float | None = None  # monotonic [s]
+        self.first_heartbeat: float | None = None  # bus time [epoch s]
+        self.bus_time, self.bus_time_at = 0.0, time.monotonic()  # [epoch s], [monotonic s]
         self.started = time.monotonic()
         self.first_tick_at: float | None = None  # monotonic [s]
         self.first_tick_epoch: float | None = None  # time.time() [s]
         self.start_estimate_s = start_estimate_s
 
     def on_message_received(self, msg: can.Message) -> None:
+        # bus time: the newest kernel time stamp seen [epoch s]; silences are measured on
+        # it, so a recorder that falls behind (a loaded machine) makes no node look silent
+        stamp = msg.timestamp or time.time()  # (frames made in this process carry none)
+        if stamp > self.bus_time:
+            self.bus_time, self.bus_time_at = stamp, time.monotonic()
         if msg.arbitration_id not in self._ids:
             return
         if self.first_tick_at is None and msg.arbitration_id == self._truth_id:  # tick 0
             self.first_tick_at, self.first_tick_epoch = time.monotonic(), time.time()
         rec = self.codec.decode(msg, check=False, reference_tick=self.tick).record
         if isinstance(rec, NodeStatus) and self._status.get(msg.arbitration_id) is rec.node:
-            self.heartbeat[rec.node] = (time.monotonic(), rec.tick, rec.state)
+            self.heartbeat[rec.node] = (stamp, rec.tick, rec.state)
             if self.first_heartbeat is None:
-                self.first_heartbeat = time.monotonic()
+                self.first_heartbeat = stamp
             if rec.node is NodeId.PLANT:
                 self.tick = max(self.tick, rec.tick)
         elif isinstance(rec, FaultStats):
@@ -213,12 +221,15 @@ class Progress(can.Listener):
         first heartbeat of any node less :data:`STARTUP_GRACE_S` (peers start at their
         own pace: imports, the design), 0 while nobody has been heard."""
         now = time.monotonic() if now is None else now
+        bus_now = self.bus_time
+        if now - self.bus_time_at > QUIET_BUS_S:  # nothing at all on the bus: wall time
+            bus_now += now - self.bus_time_at - QUIET_BUS_S
         beat = self.heartbeat.get(NodeId[node.upper()])
         if beat is not None:
-            return now - beat[0]
+            return bus_now - beat[0]
         if self.first_heartbeat is None:
             return 0.0
-        return max(0.0, now - self.first_heartbeat - STARTUP_GRACE_S)
+        return max(0.0, bus_now - self.first_heartbeat - STARTUP_GRACE_S)
 
     def line(self) -> str:
         now = time.monotonic()
@@ -398,7 +409,7 @@ def watch(procs: dict[str, subprocess.Popen[bytes]], progress: Progress,
                 return bad
             procs[name] = again
             progress.heartbeat.pop(NodeId[name.upper()], None)  # starting up again
-            progress.first_heartbeat = time.monotonic()  # its start-up grace from now
+            progress.first_heartbeat = progress.bus_time  # its start-up grace from now
         now, line = time.monotonic(), progress.line()
         if (tty and now - last > 0.5) or (not tty and ((line != shown and now - last > 5.0)
                                                        or now - last > 60.0)):

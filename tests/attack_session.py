@@ -58,15 +58,6 @@ def _namespace_pid(proc: subprocess.Popen[str], lines: list[str]) -> int | None:
     return None
 
 
-def _wait_ticking(run: Path, proc: subprocess.Popen[str], frames: int = 300) -> bool:
-    log, deadline = run / "bus.log", time.monotonic() + 240  # the VM starts slowly
-    while time.monotonic() < deadline and proc.poll() is None:
-        if log.exists() and log.stat().st_size > frames * 60:
-            return True
-        time.sleep(0.1)
-    return False
-
-
 def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
                  *extra: str, replay: Path | None = None,
                  kinds: tuple[str, ...] = (), run_id: str | None = None) -> dict[str, object]:
@@ -85,14 +76,14 @@ def attacked_run(out: Path, kind: str | None, scenario: Path, transport: str,
         bus = ["--interface", UDP["interface"], "--channel", UDP["channel"], "--bus-kwargs",
                UDP["bus_kwargs"]]
     attackers = []
-    # on the bus before the loop starts (they wait for SYNCs); a flood once it ticks
-    flood = any(k.startswith("flood") for k in kinds)
-    if kinds and (not flood or _wait_ticking(out / run_id, proc)):
+    # on the bus before the loop starts: they wait for SYNCs (a flood starts 3 s after the
+    # first one; in the VM an attacker takes half a minute to start)
+    if kinds:
         for k in kinds:
             cmd = [*prefix, sys.executable, str(ROOT / "tests" / "attacker.py"), k, *bus,
                    "--fd", "--out", str(out / f"{run_id}.{k}.sent.json")]
-            if k.startswith("flood"):  # at once: in the VM the attacker starts slowly
-                cmd += ["--after", "0", "--seconds", "6"]
+            if k.startswith("flood"):
+                cmd += ["--after", "3", "--seconds", "6"]
             if k == "replay" and replay is not None:
                 cmd += ["--replay", str(replay)]
             if len(kinds) > 1 and k in ("random", "bitflip"):

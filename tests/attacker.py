@@ -14,7 +14,8 @@ KIND is one of
 * ``bitflip``  genuine frames it hears, sent again with one or two bits flipped
 * ``control``  forged SYNC (ticks ahead), NODE_STATUS_PLANT "finished", FAULT_STATS
                barriers of both channels, heartbeats of every node
-* ``flood0``   ID 0x000 as fast as it can, for ``--seconds`` from ``--after`` on
+* ``flood0``   ID 0x000 as fast as it can, for ``--seconds`` from ``--after`` seconds
+               after the first SYNC it hears
 * ``flood_rx`` the same on ACTUATOR_CMD_RX's ID, a frame the plant reads
 
 It uses python-can and the project's codec exactly as any process on the bus could; it
@@ -169,7 +170,10 @@ def main(argv: list[str] | None = None) -> int:
                                            bitrate_switch=m.bitrate_switch), sent, "replay")
                 if not by_tick:
                     break
-        else:  # floods
+        else:  # floods: from --after seconds after the first SYNC heard (the loop ticks)
+            for tick, _ in _sync_ticks(bus, codec, end):
+                if tick is not None:
+                    break
             time.sleep(a.after)
             fid = 0 if a.kind == "flood0" else codec.frame_id("ACTUATOR_CMD_RX")
             stop = time.monotonic() + a.seconds

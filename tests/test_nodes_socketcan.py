@@ -142,9 +142,12 @@ def test_can_fd_frames_on_vcan_equal_the_offline_prediction(session: Path) -> No
     for key, rel in m["relative_difference"].items():
         assert rel < 1e-9, (key, rel)
     frames = list(can.LogReader(str(session / "fd" / "bus.log")))
-    sample = Codec(ROOT / "dbc" / "netsusp_fd.dbc").frame_id("SENSOR_SAMPLE_TX")
+    codec = Codec(ROOT / "dbc" / "netsusp_fd.dbc")
+    sample = codec.frame_id("SENSOR_SAMPLE_TX")
+    length = codec.spec.message("SENSOR_SAMPLE_TX").length  # the DBC's: PDU + SecOC trailer
     fd = [f for f in frames if f.arbitration_id == sample]
-    assert fd and all(f.is_fd and f.bitrate_switch and f.dlc == 16 for f in fd)
+    assert length > 8 and fd and all(
+        f.is_fd and f.bitrate_switch and f.dlc == length for f in fd)
 
 
 def test_setup_vcan_tells_an_ordinary_user_to_use_sudo(session: Path) -> None:

@@ -172,8 +172,11 @@ def test_sigint_stops_every_node_and_writes_the_partial_run(tmp_path: Path) -> N
     n = load_scenario(LONG).n_ticks
     assert metrics["interrupted"] is True and 0 < metrics["ticks_done"] < n
     assert metrics["plant"]["interrupted"] is True
-    # the partial run still equals the offline prediction over the ticks it did
-    assert max(metrics["relative_difference"].values()) <= 1e-9
+    # the partial run still equals the offline prediction over the ticks it did; the PDS
+    # within a tick or two (the controller and the plant stop at their own ticks)
+    rel = metrics["relative_difference"]
+    assert max(v for k, v in rel.items() if k != "pds") <= 1e-9, rel
+    assert abs(metrics["bus"]["pds"] - metrics["offline"]["pds"]) <= 2
     frames = _whole_lines(run / "bus.log")
     assert len(frames) > 1000
     assert not _node_pids(run)

@@ -8,12 +8,16 @@ bits): the fault injector draws its packet fates from the same seeded streams
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+from netsusp_core.channels import ChannelModel
+from netsusp_core.design import design
 from netsusp_core.loop import RoadInformation
 from netsusp_core.protocol import dbc_wire
 from netsusp_core.scenario import Scenario
-from netsusp_core.simulator import BatchResult, simulate
+from netsusp_core.simulator import BatchResult, LoopSpec, simulate
 
-__all__ = ["offline_prediction"]
+__all__ = ["offline_prediction", "passive_prediction"]
 
 
 def offline_prediction(
@@ -36,3 +40,26 @@ def offline_prediction(
     law = scenario.design(spec.system).law
     return simulate(spec, law, [scenario.seed], wire=dbc_wire(scenario.dbc_path),
                     road_information=road_information or scenario.road_information)
+
+
+def passive_prediction(scenario: Scenario) -> BatchResult:
+    """The passive suspension (u = 0) on the scenario's own road: what the bus run must beat.
+
+    The road is the same realisation as the bus run's: its phases come from the seed's
+    "road" stream alone (:func:`netsusp_core.simulator.road_phases`), independent of the
+    channels.  No network is in the path (m_sc = m_ca = 0, nothing lost), no fail-safe
+    and no wire rounding: the open-loop reference of the paper's Figures 3-6 and of the
+    tables' "open loop" row.
+
+    Parameters
+    ----------
+    scenario : Scenario
+
+    Returns
+    -------
+    BatchResult
+        One seed (S = 1), ``scenario.n_ticks`` ticks; ``u_applied`` is zero.
+    """
+    free = replace(scenario.system(), m_sc=0, m_ca=0)
+    spec = LoopSpec(free, ChannelModel(0), ChannelModel(0), scenario.n_ticks)
+    return simulate(spec, design(free, "passive").law, [scenario.seed])

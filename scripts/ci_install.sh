@@ -14,6 +14,13 @@ declare -A probe=(
   [kmod]=/usr/bin/kmod
   [can-utils]=/usr/bin/candump
   [iproute2]=/usr/sbin/ip
+  [mosquitto]=/usr/sbin/mosquitto       # the MQTT telemetry tests' broker
+  [tmux]=/usr/bin/tmux                  # netsusp monitor is tested in a tmux pane
+  [chromium]=/usr/bin/chromium          # report.html rendered headless to a PNG
+  [fonts-dejavu-core]=/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf
+  [podman]=/usr/bin/podman              # the docker/ test (tests/test_docker.py)
+  [runc]=/usr/sbin/runc
+  [mmdebstrap]=/usr/bin/mmdebstrap      # its base image: no registry is reachable
 )
 missing=()
 for pkg in "${!probe[@]}"; do

@@ -8,6 +8,7 @@ comes from the pure modules.  Bad input is one line on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import secrets
 import sys
@@ -348,11 +349,19 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--force", action="store_true",
                    help="replace an existing key file (every node then needs the new one)")
     k.set_defaults(func=_cmd_keygen)
+    # Its options live with it (main hands them over unparsed): netsusp_nodes.monitor.
+    sub.add_parser("monitor", help="live terminal dashboard of a run: MQTT telemetry or the "
+                   "bus (docs/monitor.md; netsusp monitor --help)", add_help=False)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``netsusp``: 0 done, 2 bad input, 130 interrupted."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["monitor"]:  # rich, aiomqtt, python-can: imported only for it
+        monitor = importlib.import_module("netsusp_nodes.monitor")  # by name: not core's
+        status: int = monitor.main(argv[1:], prog="netsusp monitor")
+        return status
     args = build_parser().parse_args(argv)
     if getattr(args, "seeds", 1) < 1:
         sys.stderr.write(f"netsusp: error: --seeds must be >= 1, got {args.seeds}\n")

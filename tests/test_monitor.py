@@ -322,3 +322,45 @@ def test_live_in_tmux_broker_down_then_the_run_then_q(
     finally:
         with contextlib.suppress(subprocess.SubprocessError):
             tmux("kill-server")
+
+
+def test_frames_reach_the_dashboard_through_the_aggregator() -> None:
+    """The direct mode's plumbing (monitor_bus) on python-can's virtual bus, with a
+    stand-in for the telemetry node's TelemetryState (not on this branch): every frame is
+    handed to ``on_frame`` in order, and what it returns is applied."""
+    import can
+
+    from netsusp_nodes.monitor import monitor_bus
+
+    class CountingAggregator:
+        def __init__(self) -> None:
+            self.frames: list[int] = []
+
+        def on_frame(self, msg: can.Message) -> list[tuple[str, dict[str, Any], int, bool]]:
+            self.frames.append(msg.data[0])
+            return [("tick", {"k": msg.data[0], "t_s": msg.data[0] * 0.1}, 0, False)]
+
+    aggregator = CountingAggregator()
+    channel = f"monitor-{uuid.uuid4().hex}"
+
+    async def drive() -> Dashboard:
+        dash = Dashboard("direct")
+        stop = asyncio.Event()
+        with can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as rx, \
+                can.Bus(interface="virtual", channel=channel) as tx:
+            task = asyncio.create_task(monitor_bus(dash, rx, lambda: aggregator, stop))
+            await asyncio.sleep(0.2)
+            for k in range(5):
+                tx.send(can.Message(arbitration_id=0x10, data=[k], is_extended_id=False))
+            for _ in range(600):  # bounded wait: 60 s on the slowest machine
+                if dash.view.ticks_received == 5:
+                    break
+                await asyncio.sleep(0.1)
+            stop.set()
+            await task
+        return dash
+
+    dash = asyncio.run(drive())
+    assert aggregator.frames == [0, 1, 2, 3, 4]
+    assert dash.view.ticks_received == 5 and _line(render_text(dash), "tick").split()[:4] == [
+        "tick", "4", "t", "0.40"]

@@ -66,6 +66,8 @@ STATE_STYLE = {"running": "green", "failsafe": "bold red", "silent": "bold yello
 #: A run folder name ends in the launcher's time stamp: <scenario>-YYYYmmdd-HHMMSS.
 _RUN_STAMP = re.compile(r"(\d{8}-\d{6})$")
 REFRESH_S = 0.25
+#: The direct mode: no frame for this long ends a finished run's reading [s].
+QUIET_S = 1.0
 #: A live run quiet this long gives way to another live run [s].
 STALE_S = 5.0
 BACKOFF_FIRST_S, BACKOFF_MAX_S = 0.5, 8.0
@@ -334,11 +336,12 @@ class Dashboard:
         if not faults:
             return Text("faults -" if faults is None else "faults none", style="dim")
         groups: dict[str, list[str]] = {}  # channel (s>c, c>a, "") -> "dropped:40", ...
-        for key, count in faults.items():
-            if _is_number(count) and count == 0:
-                continue  # what happened, not what could have
-            channel = next((ch for ch in CHANNELS if key.startswith(ch)), "")
-            name = key.removeprefix(channel).strip("_") or "count"
+        for key, count in _flatten(faults).items():
+            if (_is_number(count) and count == 0) or key in ("k", "t_s"):
+                continue  # what happened, not what could have; not when
+            channel = next((ch for ch in CHANNELS if ch in key), "")
+            name = key.replace(channel, "").replace("channels", "").strip("_") or "count"
+            name = re.sub("__+", "_", name)
             value = _num(count, "d") if _is_number(count) else str(count)
             groups.setdefault(_abbrev(channel) if channel else "", []).append(f"{name}:{value}")
         t = Text("faults", style="bold")
@@ -387,6 +390,15 @@ class Dashboard:
             t.append(f"  last msg {self.clock() - last:.1f} s ago", style="dim")
         t.append("   q: quit", style="bold")
         return t
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested counters as one level: {"channels": {"a": {"x": 1}}} -> {"channels_a_x": 1}."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}_{k}" if prefix else str(k)
+        out.update(_flatten(v, key) if isinstance(v, Mapping) else {key: v})
+    return out
 
 
 def _abbrev(channel: str) -> str:
@@ -457,28 +469,51 @@ async def monitor_mqtt(dash: Dashboard, host: str, port: int, stop: asyncio.Even
         backoff = min(2 * backoff, BACKOFF_MAX_S)
 
 
-async def monitor_bus(dash: Dashboard, bus: can.BusABC,
-                      make_state: Callable[[], Any], stop: asyncio.Event) -> None:
+async def monitor_bus(dash: Dashboard, bus: can.BusABC, make_state: Callable[[], Any],
+                      stop: asyncio.Event, *, run_dir: Path | None = None,
+                      until_quiet: bool = False) -> None:
     """Feed ``dash`` from frames: each goes through the telemetry node's aggregator
     (``make_state()``, a ``TelemetryState``: ``on_frame(msg)`` -> publications of
-    (topic suffix, payload, qos, retain)), made when the first frame arrives."""
+    (topic suffix, payload, qos, retain); ``finish()`` at the end), made when the first
+    frame arrives.
+
+    The end of a run is what the telemetry node takes it for: frames stop (QUIET_S) and
+    the run folder ``run_dir`` has its metrics.json, which is then shown as the summary;
+    ``until_quiet`` (``--once``): frames stop, whatever the folder holds, and this returns.
+    """
     reader = can.AsyncBufferedReader()
     loop = asyncio.get_running_loop()
     notifier = can.Notifier(bus, [reader], timeout=0.1, loop=loop)
     state: Any = None
+    quiet_s, finished = 0.0, False
     dash.set_connection("reading", connected=True)
     try:
         while not stop.is_set():
             try:
                 msg = await asyncio.wait_for(reader.get_message(), 0.5)
             except TimeoutError:
+                quiet_s += 0.5
+                metrics = run_dir / "metrics.json" if run_dir is not None else None
+                ended = until_quiet or (metrics is not None and metrics.exists())
+                if state is not None and not finished and quiet_s >= QUIET_S and ended:
+                    finished = True
+                    _apply_all(dash, state.finish() if hasattr(state, "finish") else [])
+                    if metrics is not None and metrics.exists():
+                        dash.apply("summary", _decode(metrics.read_bytes()))
+                    if until_quiet:
+                        return
                 continue
+            quiet_s = 0.0
             if state is None:
                 state = make_state()
-            for pub in state.on_frame(msg):
-                dash.apply(pub[0], pub[1])
+            _apply_all(dash, state.on_frame(msg))
     finally:
         notifier.stop()
+
+
+def _apply_all(dash: Dashboard, publications: Sequence[Sequence[Any]]) -> None:
+    for pub in publications:  # (topic suffix, payload, qos, retain)
+        dash.apply(pub[0], pub[1])
 
 
 def _direct(args: argparse.Namespace) -> tuple[can.BusABC, Callable[[], Any], str]:
@@ -567,9 +602,12 @@ async def _run(args: argparse.Namespace) -> int:
     bus: can.BusABC | None = None
     if direct:
         bus, make_state, name = _direct(args)
-        dash = Dashboard(name, source="bus" if not args.follow else f"follow {args.follow}",
+        dash = Dashboard(name, source=f"follow {Path(args.follow).name}" if args.follow
+                         else "bus",
                          clock=loop.time)
-        feed = asyncio.create_task(monitor_bus(dash, bus, make_state, stop))
+        run_dir = Path(args.follow).parent if args.follow else None
+        feed = asyncio.create_task(monitor_bus(dash, bus, make_state, stop, run_dir=run_dir,
+                                               until_quiet=args.once))
     else:
         host, port = parse_broker(args.mqtt)
         dash = Dashboard(args.run, source=f"mqtt {host}:{port}", clock=loop.time)
@@ -577,8 +615,10 @@ async def _run(args: argparse.Namespace) -> int:
         feed = asyncio.create_task(monitor_mqtt(dash, host, port, stop))
     try:
         if args.once:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(_until(lambda: dash.finished, stop), args.window)
+            until = asyncio.create_task(_until(lambda: dash.finished, stop))
+            await asyncio.wait([feed, until], timeout=args.window,
+                               return_when=asyncio.FIRST_COMPLETED)
+            until.cancel()
             sys.stdout.write(render_text(dash, args.width or 80))
             if not (dash.connected or dash.view.last_message is not None):
                 sys.stderr.write(f"netsusp monitor: nothing received: {dash.connection}\n")

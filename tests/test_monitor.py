@@ -190,7 +190,8 @@ def test_missing_and_unknown_fields_show_a_dash_and_realtime_latency() -> None:
     # six reasons: the four largest, then the rest summed
     assert _line(text, "BAD_MAC").split()[-1] == "7"
     assert _line(text, "2 more").split()[-1] == "2"
-    assert "s>c dropped:2" in text and "delayed" not in text and "flood_frames:900" in text
+    # nested counters flattened, zeros and the tick they were taken at left out
+    assert _line(text, "faults").split() == ["faults", "s>c", "dropped:2", "flood_frames:900"]
 
 
 # -- the command line -----------------------------------------------------------------------
@@ -324,10 +325,11 @@ def test_live_in_tmux_broker_down_then_the_run_then_q(
             tmux("kill-server")
 
 
-def test_frames_reach_the_dashboard_through_the_aggregator() -> None:
+def test_frames_reach_the_dashboard_through_the_aggregator(tmp_path: Path) -> None:
     """The direct mode's plumbing (monitor_bus) on python-can's virtual bus, with a
     stand-in for the telemetry node's TelemetryState (not on this branch): every frame is
-    handed to ``on_frame`` in order, and what it returns is applied."""
+    handed to ``on_frame`` in order, and what it returns is applied; when the frames stop,
+    ``finish()`` and the run folder's metrics.json end the run."""
     import can
 
     from netsusp_nodes.monitor import monitor_bus
@@ -340,18 +342,27 @@ def test_frames_reach_the_dashboard_through_the_aggregator() -> None:
             self.frames.append(msg.data[0])
             return [("tick", {"k": msg.data[0], "t_s": msg.data[0] * 0.1}, 0, False)]
 
+        def finish(self) -> list[tuple[str, dict[str, Any], int, bool]]:
+            return [("status/plant", {"node": "plant", "state": "done", "tick": 5}, 1, False)]
+
     aggregator = CountingAggregator()
     channel = f"monitor-{uuid.uuid4().hex}"
+    summary = _last(_messages("faults_demo.jsonl"), "summary")
+    (tmp_path / "metrics.json").write_text(json.dumps(summary))
 
-    async def drive() -> Dashboard:
+    async def drive(until_quiet: bool) -> Dashboard:
         dash = Dashboard("direct")
         stop = asyncio.Event()
         with can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as rx, \
                 can.Bus(interface="virtual", channel=channel) as tx:
-            task = asyncio.create_task(monitor_bus(dash, rx, lambda: aggregator, stop))
+            task = asyncio.create_task(monitor_bus(dash, rx, lambda: aggregator, stop,
+                                                   run_dir=tmp_path, until_quiet=until_quiet))
             await asyncio.sleep(0.2)
             for k in range(5):
                 tx.send(can.Message(arbitration_id=0x10, data=[k], is_extended_id=False))
+            if until_quiet:  # the frames stop: it finishes and returns by itself
+                await asyncio.wait_for(task, 120)
+                return dash
             for _ in range(600):  # bounded wait: 60 s on the slowest machine
                 if dash.view.ticks_received == 5:
                     break
@@ -360,7 +371,13 @@ def test_frames_reach_the_dashboard_through_the_aggregator() -> None:
             await task
         return dash
 
-    dash = asyncio.run(drive())
+    dash = asyncio.run(drive(until_quiet=False))
     assert aggregator.frames == [0, 1, 2, 3, 4]
     assert dash.view.ticks_received == 5 and _line(render_text(dash), "tick").split()[:4] == [
         "tick", "4", "t", "0.40"]
+    aggregator.frames.clear()
+    dash = asyncio.run(drive(until_quiet=True))
+    text = render_text(dash)
+    assert aggregator.frames == [0, 1, 2, 3, 4] and dash.finished
+    assert _line(text, "plant").split()[1] == "done"  # what finish() said
+    assert f"{summary['bus']['sma']:.4f}" in _line(text, "bus run").split()  # metrics.json

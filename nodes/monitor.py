@@ -256,7 +256,9 @@ class Dashboard:
         k = _get(tick, "k") if tick is not None else _get(m, "k")
         t = Text(f"tick {_num(k, 'd')}  t {_num(_get(tick, 't_s'), '.2f', ' s')}  ")
         t.append(f"rate {_num(_get(m, 'rate_hz'), '.1f', ' Hz')}  ")
-        t.append(f"ticks {_num(_get(m, 'ticks_total'), 'd')}  ")
+        total = _get(m, "n_ticks")
+        t.append(f"ticks {_num(_get(m, 'ticks_total'), 'd')}"
+                 + (f"/{total}  " if _is_number(total) else "  "))
         t.append(f"u {_num(_get(tick, 'force_N'), '.1f', ' N')}")
         delivered = _get(tick, "delivered")
         if isinstance(delivered, dict):  # this tick's packets: s>c ok, c>a lost
@@ -303,7 +305,7 @@ class Dashboard:
         return Text("latency -", style="dim")
 
     def _node_table(self) -> Table:
-        table = _table("node", "state", "reason", "tick", "bus err", "seen s")
+        table = _table("node", "state", "reason", "tick", "bus err", "age s")
         for node in [*NODES, *sorted(set(self.view.status) - set(NODES))]:
             s = self.view.status.get(node)
             state = _get(s, "state")

@@ -185,7 +185,9 @@ def test_missing_and_unknown_fields_show_a_dash_and_realtime_latency() -> None:
     assert _line(text, "ctrl->act").split()[1:] == ["-"] * 4
     assert _line(text, "controller").split()[1:5] == ["silent", "-", "38", "2"]
     assert _line(text, "gateway").split()[1] == "running"  # a node it does not know
-    assert _line(text, "tick").split()[:4] == ["tick", "41", "t", "0.41"]
+    assert _line(text, "tick").split()[:8] == ["tick", "41", "t", "0.41", "s", "rate", "99.9",
+                                               "Hz"]
+    assert "ticks 42/100" in _line(text, "tick")  # of the scenario's n_ticks
     assert _line(text, "tick").split()[-2:] == ["u", "-"]  # force_N null
     # six reasons: the four largest, then the rest summed
     assert _line(text, "BAD_MAC").split()[-1] == "7"

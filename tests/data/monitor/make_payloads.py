@@ -13,7 +13,8 @@ docs/monitor.md (the telemetry node's topics).  Where each figure comes from:
   from the SYNC time stamps of bus.log (10 ticks back).
 * ``status/<node>`` every 10 ticks: the plant is ``failsafe`` (NO_COMMAND) while the
   timeseries' actuator_mode is 1 and reports RECOVERING while it is 2; last_seen_s is the
-  bus time of the node's newest NODE_STATUS frame; ``done`` at the end.
+  age of the node's newest NODE_STATUS frame at the tick's SYNC [bus time, s]; ``done``
+  at the end.
 * ``rejected``, ``faults``: the node reports' totals (plant.json + controller.json,
   injector.json), placed by hand: rejections from the first fail-safe tick on, the fault
   counters once at the end.  ``telemetry`` counters are invented (no broker was involved).
@@ -77,7 +78,6 @@ def main(run: Path) -> None:
     assert np.isclose(rms["sma_m_s2"][-1], metrics["bus"]["sma"], rtol=1e-6)
     prms = {k: _running_rms(passive[:, i]) for i, k in enumerate(("sma_m_s2", "sd_m", "td_m"))}
     bus = _bus_counts(run)
-    t0 = bus[0]["t"]
     rejected: dict[str, int] = {}
     for n in ("plant", "controller"):
         for reason, c in reports[n]["rejected"].items():
@@ -124,14 +124,16 @@ def main(run: Path) -> None:
                 emit("status/" + node, {
                     "node": node, "state": state, "failsafe_reason": reason, "tick": k,
                     "bus_errors": reports[node]["bus_errors"],
-                    "last_seen_s": None if seen is None else round(seen - t0, 4)}, qos=1)
+                    "last_seen_s": None if seen is None else round(max(0.0, b["t"] - seen), 4)},
+                qos=1)
             emit("telemetry", {"published": len(out) + 1, "dropped": 0, "reconnects": 0,
                                "connected": True}, qos=1)
     for node in NODES:
         emit("status/" + node, {"node": node, "state": "done", "failsafe_reason": None,
                                 "tick": reports[node]["ticks"],
                                 "bus_errors": reports[node]["bus_errors"],
-                                "last_seen_s": round(bus[-1]["t"] - t0, 4)}, qos=1)
+                                "last_seen_s": round(max(0.0, bus[-1]["t"] - bus[-1]["seen_" + node]), 4)},
+             qos=1)
     faults = {f"{ch}_{k}": v for ch, c in reports["injector"]["channels"].items()
               for k, v in c.items()}
     emit("faults", faults, qos=1)

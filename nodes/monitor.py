@@ -627,6 +627,10 @@ async def _run(args: argparse.Namespace) -> int:
                 return 1
             return 0
         console = Console()
+        if not console.is_terminal:  # a pipe or a file: no screen to redraw, one frame at the end
+            await _until(lambda: args.exit_on_summary and dash.finished, stop)
+            sys.stdout.write(render_text(dash, args.width or 80))
+            return 130 if interrupted.is_set() else 0
         with _keys(loop, stop.set), Live(dash.render(), console=console, screen=True,
                                           auto_refresh=False, redirect_stdout=False,
                                           redirect_stderr=False) as live:
@@ -666,7 +670,8 @@ def build_parser(prog: str = "netsusp-monitor") -> argparse.ArgumentParser:
                     "seconds (or until the summary), print one frame as text and exit")
     ap.add_argument("--window", type=float, default=3.0, help="--once: how long to gather [s] "
                     "(default 3)")
-    ap.add_argument("--width", type=int, default=None, help="--once: columns (default 80)")
+    ap.add_argument("--width", type=int, default=None, help="--once, or output that is not a "
+                    "terminal: columns (default 80)")
     ap.add_argument("--exit-on-summary", action="store_true", help="quit when the run's "
                     "summary has arrived (scripts); it is printed as the screen closes")
     ap.add_argument("--follow", metavar="PATH", help="no broker: follow a growing candump -L "

@@ -313,6 +313,10 @@ def test_live_in_tmux_broker_down_then_the_run_then_q(
             once = _netsusp("monitor", "--mqtt", f"127.0.0.1:{port}", "--once", "--window", "60")
             assert once.returncode == 0, once.stderr
             assert f"run {RUN}" in once.stdout and "bus run" in once.stdout
+            # output that is not a terminal: no screen, the frame once the summary is in
+            piped = _netsusp("monitor", "--mqtt", f"127.0.0.1:{port}", "--exit-on-summary")
+            assert piped.returncode == 0 and "\x1b[" not in piped.stdout, piped.stderr
+            assert f"{summary['bus']['sma']:.4f}" in _line(piped.stdout, "bus run").split()
         # the broker went away after the run: said so, the final result kept
         _poll(lambda: "broker unreachable" in tmux.pane(), 120, tmux.pane)
         assert "bus run" in tmux.pane() and reduction in tmux.pane()

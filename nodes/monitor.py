@@ -165,7 +165,7 @@ class Dashboard:
 
     # -- input -------------------------------------------------------------------------
     def set_connection(self, text: str, *, connected: bool) -> None:
-        """The feed's state for the header (``connected``, ``unreachable ... retry in``)."""
+        """The feed's state for the header (``connected``, ``broker unreachable (...)``)."""
         self.connection, self.connected = text, connected
 
     def apply_topic(self, topic: str, payload: Any, *, retained: bool = False) -> bool:

@@ -21,7 +21,14 @@ import numpy as np
 
 from netsusp_core import __version__
 from netsusp_core.channels import ChannelModel, check_delay_bound
-from netsusp_core.design import DESIGNS, NetworkedSystem, RoadCoupling, design, paper_weights
+from netsusp_core.design import (
+    DESIGNS,
+    ControlLaw,
+    NetworkedSystem,
+    RoadCoupling,
+    design,
+    paper_weights,
+)
 from netsusp_core.errors import NetsuspError
 from netsusp_core.experiments import PAPER_CONTROLLERS, ControllerRow, TablesResult, paper_tables
 from netsusp_core.files import write_json, write_timeseries
@@ -33,7 +40,7 @@ from netsusp_core.scenario import load_scenario
 from netsusp_core.simulator import LoopSpec, simulate
 from netsusp_core.stability import stability_report
 
-__all__ = ["main", "OneLineParser", "ProgressBar", "tables_markdown"]
+__all__ = ["main", "OneLineParser", "ProgressBar", "tables_markdown", "analytic_markdown"]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -118,6 +125,100 @@ def tables_markdown(result: TablesResult) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _t_quantile(seeds: int) -> float:
+    """t_{0.975, S-1}: the two-sided 95 % Student quantile for S seeds."""
+    import scipy.stats
+
+    return float(scipy.stats.t.ppf(0.975, seeds - 1)) if seeds > 1 else math.inf
+
+
+def _mc_interval(mean: float, std: float, seeds: int) -> tuple[float, float]:
+    """95 % t-interval of the Monte-Carlo mean (``std`` is the population std over seeds)."""
+    if not (math.isfinite(mean) and math.isfinite(std)):
+        return (math.inf, math.inf)
+    half = _t_quantile(seeds) * std / math.sqrt(max(seeds - 1, 1))
+    return (mean - half, mean + half)
+
+
+def analytic_markdown(result: TablesResult, params: QuarterCarParameters,
+                      coupling: RoadCoupling) -> str:
+    """``netsusp tables --analytic``: E[J], RMS and PDS of netsusp_core.analytic per row.
+
+    Beside each: the Monte-Carlo mean and its 95 % t-interval over the seeds. "ok" when
+    the analytic E[J] lies inside the interval or within 3 % of the mean; RMS is
+    ``sqrt(E[mean square])`` (an upper bound on E[RMS], docs/derivation.md s. 13.6), so
+    the Monte-Carlo column beside it is ``sqrt(mean of the squared RMS)``.
+    """
+    from netsusp_core.analytic import AnalyticResult, expected_costs
+    from netsusp_core.experiments import load_paper_tables
+
+    paper = load_paper_tables()
+    T = result.sample_period_s
+    plant = discretise(T, params)
+    by_table = {t["table"]: t for t in paper["tables"]}
+    laws: dict[tuple[int, int, str], ControlLaw] = {}  # the design does not use the amplitude
+    cases, where = [], []
+    for tab in result.tables:
+        exo = exosystem(T, RoadParameters(gd0=float(by_table[tab.table]["gd0"])), params)
+        for i, row in enumerate(tab.rows):
+            q = row.quadruple
+            system = NetworkedSystem(plant, exo, q.m_sc, q.m_ca, coupling=coupling)
+            spec = LoopSpec(system, ChannelModel(q.m_sc, q.delta_sc),
+                            ChannelModel(q.m_ca, q.delta_ca), tab.n_ticks)
+            for name in result.controllers:
+                c = row.controllers[name]
+                if c.error:
+                    continue
+                key = (q.m_sc, q.m_ca, name)
+                if key not in laws:
+                    laws[key] = design(system, name).law
+                cases.append((spec, laws[key]))
+                where.append((tab.table, i, name, c.rho_ms))
+    t0 = time.perf_counter()
+    results = expected_costs(cases, rho_ms=[w[3] for w in where])
+    elapsed = time.perf_counter() - t0
+    found: dict[tuple[int, int, str], AnalyticResult] = {
+        (w[0], w[1], w[2]): r for w, r in zip(where, results, strict=True)}
+    S = result.seeds
+    lines = ["", "# Analytic expected figures beside the Monte Carlo", "",
+             f"netsusp_core.analytic (docs/derivation.md s. 13): E[J] exact for the {S}-seed "
+             "runs' model (no wire rounding), RMS = sqrt(E[mean square]) (>= E[RMS], Jensen), "
+             "E[PDS]. Monte Carlo: mean [95 % t-interval over seeds]. 'ok': E[J] inside the "
+             "interval or within 3 %. 'unbounded': rho_ms >= 1, no finite expectation. "
+             f"Analytic figures of {len(cases)} cases in {elapsed:.3f} s.", ""]
+    for tab in result.tables:
+        lines += [f"## Table {tab.table}", ""]
+        for name in result.controllers:
+            lines += [f"### controller `{name}`", "",
+                      "| (m_sc, m_ca, d_sc, d_ca) | E[J] analytic | J Monte Carlo [95 % CI] | "
+                      "diff | | SMA an / MC | SD an / MC | TD an / MC | u an / MC | "
+                      "PDS an / MC |", "|---|---|---|---|---|---|---|---|---|---|"]
+            for i, row in enumerate(tab.rows):
+                q, c = row.quadruple, row.controllers[name]
+                label = f"({q.m_sc_s}s, {q.m_ca_s}s, {q.delta_sc}, {q.delta_ca})"
+                a = found.get((tab.table, i, name))
+                if a is None:
+                    lines.append(f"| {label} | design failed | |||||||")
+                    continue
+                lo, hi = _mc_interval(c.mean.j, c.std.j, S)
+                if not a.bounded:
+                    mc = "diverged" if c.diverged else f"{c.mean.j:.4g}"
+                    lines.append(f"| {label} | unbounded (rho_ms {a.rho_ms:.4f}) | {mc} | - | "
+                                 f"{'ok' if c.diverged or not math.isfinite(c.mean.j) else 'finite run'}"
+                                 f" | - | - | - | - | {a.pds:.1f} / {c.mean.pds:.1f} |")
+                    continue
+                diff = (a.j - c.mean.j) / c.mean.j if math.isfinite(c.mean.j) else math.inf
+                ok = lo <= a.j <= hi or abs(diff) <= 0.03
+                rms = [(getattr(a, f + "_rms"), math.hypot(getattr(c.mean, m), getattr(c.std, m)))
+                       for f, m in (("sma", "sma"), ("sd", "sd"), ("td", "td"), ("u", "u_rms"))]
+                cells = " | ".join(f"{x:.4g} / {y:.4g}" for x, y in rms)
+                lines.append(f"| {label} | {a.j:.4g} | {c.mean.j:.4g} [{lo:.4g}, {hi:.4g}] | "
+                             f"{100 * diff:+.1f} % | {'ok' if ok else '**DISAGREES**'} | {cells} |"
+                             f" {a.pds:.1f} / {c.mean.pds:.1f} |")
+            lines.append("")
+    return "\n".join(lines) + "\n"
+
+
 def _cmd_tables(args: argparse.Namespace) -> int:
     params = QuarterCarParameters(mass_reading=MassReading(args.mass_reading))
     t0 = time.monotonic()
@@ -130,6 +231,8 @@ def _cmd_tables(args: argparse.Namespace) -> int:
     )
     out = Path(args.out)
     md = tables_markdown(result)
+    if args.analytic:
+        md += analytic_markdown(result, params, RoadCoupling(args.coupling))
     out.mkdir(parents=True, exist_ok=True)
     (out / "tables.md").write_text(md, encoding="utf-8")
     write_json(out / "tables.json", result.to_json() | {"wall_time_s": time.monotonic() - t0})
@@ -331,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--coupling", choices=[c.value for c in RoadCoupling], default="zoh",
                    help="road between samples: held (zoh, the paper) or integrated")
     t.add_argument("--out", default="results", help="output folder (default results/)")
+    t.add_argument("--analytic", action="store_true",
+                   help="also print the analytic E[J], RMS and PDS (netsusp_core.analytic) "
+                        "beside the Monte-Carlo mean and its 95 %% interval")
     t.set_defaults(func=_cmd_tables)
     s = sub.add_parser("simulate", help="one seed: time series CSV and plots (Figures 3-6)")
     _add_system_flags(s)

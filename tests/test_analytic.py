@@ -1,0 +1,284 @@
+"""Analytic expected cost (netsusp_core.analytic) against independent routes.
+
+* exact phase averages: with phases theta_i = 2 pi j (i + 1) / M, j = 0..M-1 and
+  M = 2p + 1, the average over j of any quadratic in (cos theta_i, sin theta_i) equals
+  its expectation over independent uniform phases (the trigonometric sums vanish), so
+  M deterministic engine runs give E over phases exactly;
+* exact expectations over packet fates by enumerating every fate sequence of a short
+  run, weighted by its probability (Bernoulli, and Gilbert-Elliott by the forward
+  recursion of its hidden chain);
+* the Monte-Carlo engine: mean within its 95 % t-interval (or 3 %);
+* hand-computed PDS (tests/data/analytic/pds_cases.json).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from netsusp_core.analytic import (
+    channel_chain,
+    expected_cost,
+    expected_costs,
+    expected_drops,
+    output_moments,
+    road_covariances,
+    steady_state_cost,
+)
+from netsusp_core.channels import ChannelModel, ChannelRealisation, GilbertElliott, Outage
+from netsusp_core.design import NetworkedSystem, design
+from netsusp_core.errors import ParameterError
+from netsusp_core.failsafe import FailSafeLimits
+from netsusp_core.road import RoadParameters, exosystem, initial_state
+from netsusp_core.simulator import LoopSpec, Realisation, draw_realisation, simulate
+from netsusp_core.stability import stability_report
+
+DATA = Path(__file__).parent / "data" / "analytic"
+
+
+def assert_columns_close(actual: np.ndarray, desired: np.ndarray, rtol: float) -> None:
+    """Close relative to each column's largest value (each output has its own unit)."""
+    scale = np.abs(desired).max(axis=0)
+    np.testing.assert_allclose(actual / scale, desired / scale, rtol=rtol, atol=rtol)
+
+
+def phase_grid(p: int) -> np.ndarray:
+    """(2p + 1, p) phases whose average reproduces independent uniform phases (module doc)."""
+    M = 2 * p + 1
+    return 2 * np.pi * np.outer(np.arange(M), np.arange(1, p + 1)) / M
+
+
+def fates(usable: np.ndarray, m: int) -> ChannelRealisation:
+    zeros = np.zeros_like(usable)
+    return ChannelRealisation(delivered=usable, delay=np.zeros(usable.shape, dtype=np.int64),
+                              late=zeros, corrupted=zeros, duplicated=zeros, in_outage=zeros,
+                              usable=usable, delay_bound_samples=m)
+
+
+def engine_square_means(spec: LoopSpec, law, phases, use_sc, use_ca) -> np.ndarray:
+    """Per run and tick, [SMA^2, SD^2, TD^2, u_bar^2] from the engine: (S, N, 4)."""
+    S = phases.shape[0]
+    real = Realisation(tuple(range(S)), phases, fates(use_sc, spec.system.m_sc),
+                       fates(use_ca, spec.system.m_ca))
+    res = simulate(spec, law, realisation=real)
+    return np.concatenate([res.y**2, res.u_applied[..., None] ** 2], axis=2)
+
+
+def test_road_covariances_equal_phase_grid_average(system_2_4) -> None:
+    exo = system_2_4.exo
+    L = np.random.default_rng(3).normal(size=(3, 2 * exo.p))
+    w0 = initial_state(exo, phase_grid(exo.p))  # (M, 2p)
+    R = road_covariances(system_2_4, L, 6)
+    wk = w0.copy()
+    for s in range(7):
+        direct = np.einsum("ja,jb->ab", w0 @ L.T, wk @ L.T) / w0.shape[0]
+        np.testing.assert_allclose(R[s], direct, rtol=1e-9, atol=1e-12 * np.abs(direct).max())
+        wk = wk @ exo.G.T
+
+
+@pytest.mark.parametrize("controller", ["paper", "paper_ts", "lqr"])
+@pytest.mark.parametrize("delays", [(0, 0), (2, 4)])
+def test_no_losses_equals_phase_average_of_engine_runs(plant, exo, controller, delays) -> None:
+    """No jumps: the expectation is over phases only (m = 0 and the buffered m = (2, 4))."""
+    system = NetworkedSystem(plant, exo, *delays)
+    law = design(system, controller).law
+    N = 60
+    spec = LoopSpec(system, ChannelModel(delays[0]), ChannelModel(delays[1]), N)
+    ph = phase_grid(exo.p)
+    ones = np.ones((ph.shape[0], N), dtype=bool)
+    direct = engine_square_means(spec, law, ph, ones, ones).mean(axis=0)
+    analytic = output_moments(spec, law)
+    assert_columns_close(analytic, direct, 1e-9)
+
+
+def _bernoulli_weight(seq: tuple[int, ...], p: float) -> float:
+    return math.prod(p if u else 1 - p for u in seq)
+
+
+def _ge_weight(seq: tuple[int, ...], ge: GilbertElliott) -> float:
+    """P(usability sequence) under the Gilbert-Elliott chain (forward recursion)."""
+    chain = channel_chain(ChannelModel(0, burst=ge))
+    alpha = chain.stationary.copy()
+    total = alpha
+    for i, u in enumerate(seq):
+        like = chain.usable if u else 1 - chain.usable
+        total = alpha * like
+        if i + 1 < len(seq):
+            alpha = total @ chain.transition
+    return float(total.sum())
+
+
+@pytest.mark.parametrize("controller", ["paper", "paper_ts", "lqr"])
+@pytest.mark.parametrize("burst", [False, True])
+def test_enumerated_fates_equal_analytic_moments(plant, exo, controller, burst) -> None:
+    """Every fate sequence of a 6-tick run with m = (1, 2): the exact expectation."""
+    m_sc, m_ca, N = 1, 2, 6
+    system = NetworkedSystem(plant, exo, m_sc, m_ca)
+    law = design(system, controller).law
+    ge = GilbertElliott(0.3, 0.4, loss_good=0.1, loss_bad=0.8)
+    sc = ChannelModel(m_sc, 0.7, burst=ge if burst else None)
+    ca = ChannelModel(m_ca, 0.55)
+    spec = LoopSpec(system, sc, ca, N)
+    n_sc, n_ca = N - m_sc, N - m_ca  # packets released inside the run
+    seqs = list(itertools.product((0, 1), repeat=n_sc + n_ca))
+    ph = phase_grid(exo.p)
+    M = ph.shape[0]
+    use_sc = np.ones((len(seqs), N), dtype=bool)
+    use_ca = np.ones((len(seqs), N), dtype=bool)
+    weights = np.empty(len(seqs))
+    for i, s in enumerate(seqs):
+        use_sc[i, :n_sc], use_ca[i, :n_ca] = s[:n_sc], s[n_sc:]
+        w_sc = _ge_weight(s[:n_sc], ge) if burst else _bernoulli_weight(s[:n_sc], 0.7)
+        weights[i] = w_sc * _bernoulli_weight(s[n_sc:], 0.55)
+    assert weights.sum() == pytest.approx(1.0, abs=1e-12)
+    sq = engine_square_means(spec, law, np.tile(ph, (len(seqs), 1)),
+                             np.repeat(use_sc, M, axis=0), np.repeat(use_ca, M, axis=0))
+    direct = np.einsum("c,cnk->nk", weights, sq.reshape(len(seqs), M, N, 4).mean(axis=1))
+    assert_columns_close(output_moments(spec, law), direct, 1e-9)
+
+
+@pytest.mark.parametrize("controller", ["paper", "paper_ts", "exact", "lqr"])
+def test_structured_recursion_equals_plain_recursion(system_3_8, controller) -> None:
+    law = design(system_3_8, controller).law
+    spec = LoopSpec(system_3_8, ChannelModel(3, 0.45), ChannelModel(8, 0.7), 120)
+    a = output_moments(spec, law, structured=False)
+    b = output_moments(spec, law)
+    assert_columns_close(b, a, 1e-11)
+
+
+def _t_interval(values: np.ndarray) -> tuple[float, float]:
+    half = scipy.stats.t.ppf(0.975, values.size - 1) * values.std(ddof=1) / math.sqrt(values.size)
+    return values.mean() - half, values.mean() + half
+
+
+def assert_agrees(analytic: float, values: np.ndarray, what: str) -> None:
+    lo, hi = _t_interval(values)
+    assert lo <= analytic <= hi or abs(analytic / values.mean() - 1) <= 0.03, (
+        f"{what}: analytic {analytic:.6g}, Monte Carlo {values.mean():.6g} [{lo:.6g}, {hi:.6g}]")
+
+
+def check_against_monte_carlo(spec: LoopSpec, law, seeds: int) -> None:
+    res = simulate(spec, law, realisation=draw_realisation(spec, range(seeds)))
+    per = res.metrics(spec.system.weights)
+    rho = stability_report(spec.system, law, spec.sensor_to_controller.effective_delivery,
+                           spec.controller_to_actuator.effective_delivery).rho_mean_square
+    a = expected_cost(spec, law, rho_ms=rho)
+    assert a.bounded
+    assert_agrees(a.j, np.array([m.j for m in per]), "J")
+    for field, metric in (("sma_rms", "sma"), ("sd_rms", "sd"), ("td_rms", "td"),
+                          ("u_rms", "u_rms")):
+        # E[mean square] is what the analytic model gives exactly; compare it.
+        assert_agrees(getattr(a, field) ** 2, np.array([getattr(m, metric) ** 2 for m in per]),
+                      field)
+    assert_agrees(a.pds, res.drops.astype(float), "PDS")
+
+
+@pytest.mark.parametrize(("msc", "mca", "dsc", "dca", "controller"), [
+    (2, 4, 0.98, 0.95, "paper"),
+    (2, 4, 0.4, 0.6, "paper"),
+    (2, 4, 0.4, 0.6, "paper_ts"),
+    (3, 8, 0.4, 0.4, "paper"),
+    (3, 8, 0.98, 0.6, "lqr"),
+])
+def test_agrees_with_monte_carlo(plant, exo, msc, mca, dsc, dca, controller) -> None:
+    system = NetworkedSystem(plant, exo, msc, mca)
+    spec = LoopSpec(system, ChannelModel(msc, dsc), ChannelModel(mca, dca), 200)
+    check_against_monte_carlo(spec, design(system, controller).law, 100)
+
+
+def test_gilbert_elliott_with_late_and_corrupt_packets_agrees_with_monte_carlo(system_2_4
+                                                                                ) -> None:
+    ge = GilbertElliott(0.1, 0.3, loss_good=0.05, loss_bad=0.9)
+    spec = LoopSpec(system_2_4, ChannelModel(2, burst=ge, late_probability=0.1),
+                    ChannelModel(4, 0.9, corruption_probability=0.1), 200)
+    law = design(system_2_4, "paper_ts").law
+    res = simulate(spec, law, realisation=draw_realisation(spec, range(200)))
+    a = expected_cost(spec, law)
+    assert_agrees(a.j, np.array([m.j for m in res.metrics(system_2_4.weights)]), "J")
+    assert_agrees(a.pds, res.drops.astype(float), "PDS")
+
+
+@pytest.mark.slow
+def test_every_row_of_tables_2_to_4_agrees_with_the_100_seed_monte_carlo() -> None:
+    from netsusp_core.cli import analytic_markdown
+    from netsusp_core.design import RoadCoupling
+    from netsusp_core.experiments import paper_tables
+    from netsusp_core.plant import PAPER_TABLE1
+
+    result = paper_tables(seeds=range(100))
+    text = analytic_markdown(result, PAPER_TABLE1, RoadCoupling.ZOH)
+    assert "DISAGREES" not in text
+    rows = [line for line in text.splitlines() if line.startswith("| (0.")]
+    assert len(rows) == 3 * 8 * 4
+    # the naive LQR at (0.2 s, 0.4 s) is unbounded in every table and row, nothing else is
+    for line in rows:
+        if "unbounded" in line:
+            assert line.startswith("| (0.2s, 0.4s"), line
+    assert sum("unbounded" in line for line in rows) == 3 * 4
+
+
+def test_naive_lqr_at_02_04_is_unbounded(system_2_4) -> None:
+    law = design(system_2_4, "lqr").law
+    spec = LoopSpec(system_2_4, ChannelModel(2, 0.98), ChannelModel(4, 0.95), 200)
+    a = expected_cost(spec, law)
+    assert not a.bounded and a.rho_ms > 1.0
+    assert math.isinf(a.j) and math.isinf(a.sma_rms) and math.isinf(a.u_rms)
+    # its radius is the stability module's (same operator for Bernoulli losses)
+    r = stability_report(system_2_4, law, 0.98, 0.95).rho_mean_square
+    assert a.rho_ms == pytest.approx(r, rel=1e-6)
+
+
+def test_pds_hand_formula(plant, exo) -> None:
+    cases = json.loads((DATA / "pds_cases.json").read_text())["cases"]
+    for c in cases:
+        system = NetworkedSystem(plant, exo, c["m_sc"], c["m_ca"])
+        spec = LoopSpec(
+            system,
+            ChannelModel(c["m_sc"], c["delta_sc"], late_probability=c["late"],
+                         corruption_probability=c["corruption"]),
+            ChannelModel(c["m_ca"], c["delta_ca"], late_probability=c["late"],
+                         corruption_probability=c["corruption"]),
+            c["n_ticks"])
+        assert expected_drops(spec) == pytest.approx(c["pds"], abs=1e-9), c["work"]
+
+
+def test_amplitude_reuse_equals_separate_computation(plant) -> None:
+    cases = []
+    for gd0 in (64e-6, 256e-6):
+        system = NetworkedSystem(plant, exosystem(0.1, RoadParameters(gd0=gd0)), 2, 4)
+        cases.append((LoopSpec(system, ChannelModel(2, 0.6), ChannelModel(4, 0.9), 80),
+                      design(system, "paper").law))
+    reused = expected_costs(cases)
+    separate = expected_costs(cases, reuse_amplitude=False)
+    for a, b in zip(reused, separate, strict=True):
+        for f in ("j", "sma_rms", "sd_rms", "td_rms", "u_rms", "pds", "rho_ms"):
+            assert getattr(a, f) == pytest.approx(getattr(b, f), rel=1e-9), f
+    assert reused[1].j == pytest.approx(4 * reused[0].j, rel=1e-9)  # G_d x 4 -> J x 4
+
+
+def test_steady_state_is_the_limit_of_long_runs(system_2_4) -> None:
+    law = design(system_2_4, "paper_ts").law
+    spec = LoopSpec(system_2_4, ChannelModel(2, 0.7), ChannelModel(4, 0.8), 200)
+    ss = steady_state_cost(spec, law)
+    per_tick = output_moments(spec, law, 3000)
+    np.testing.assert_allclose(per_tick[-1], per_tick[-200], rtol=1e-7)  # stationary
+    long = expected_cost(LoopSpec(system_2_4, spec.sensor_to_controller,
+                                  spec.controller_to_actuator, 3000), law, rho_ms=ss.rho_ms)
+    assert long.j == pytest.approx(ss.j, rel=0.01)  # the transient is O(1/N)
+    assert ss.pds == pytest.approx(0.3 + 0.2)  # drops per tick
+
+
+def test_not_covered_inputs_are_refused(system_2_4) -> None:
+    law = design(system_2_4, "paper").law
+    outage = ChannelModel(2, 0.9, outages=(Outage(1.0, 2.0),))
+    with pytest.raises(ParameterError, match="outages"):
+        expected_cost(LoopSpec(system_2_4, outage, ChannelModel(4), 50), law)
+    with pytest.raises(ParameterError, match="fail-safe"):
+        expected_cost(LoopSpec(system_2_4, ChannelModel(2), ChannelModel(4), 50,
+                               failsafe=FailSafeLimits()), law)

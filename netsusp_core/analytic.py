@@ -348,13 +348,13 @@ def _first_moments(modes: _LoopModes, pi: FloatArray, P: FloatArray, mu: FloatAr
         for d in range(1, D + 1):
             seq[d] = big @ seq[d - 1]
         V = seq[:D, :, :r]  # Abar^{s-1} gbar, s = 1..D
-        first = np.cumsum(np.einsum("snr,srq->snq", V, R[1:D + 1]), axis=0)
+        first = np.cumsum(V @ R[1:D + 1], axis=0)
         Z[K0 + 1:] = first
         if K0:
             ds = np.arange(1, D + 1)
             lag = K0 + ds[:, None] - np.arange(K0)[None, :]  # (D, K0)
-            Ut = seq[1:, :, r:].reshape(D, ns * n, K0, r)
-            Z[K0 + 1:] += np.einsum("dntr,dtrq->dnq", Ut, R[lag])
+            # Ut[d] = [Abar^d U_0 | ... | Abar^d U_{K0-1}], times the stacked R(K0 + d - t)
+            Z[K0 + 1:] += seq[1:, :, r:] @ R[lag].reshape(D, K0 * r, r)
     return Z.reshape(N, ns, n, r)
 
 
@@ -618,7 +618,7 @@ def expected_cost(spec: LoopSpec, law: ControlLaw, *, rho_ms: float | None = Non
 
 def steady_state_cost(spec: LoopSpec, law: ControlLaw, *, rho_ms: float | None = None,
                       rel_tol: float = 1e-10) -> AnalyticResult:
-    """The time-average limit N -> infinity: stationary per-tick figures (s. 13.7).
+    """The time-average limit N -> infinity: stationary per-tick figures (s. 13.9).
 
     With uniform phases the road's second moments are constant in k, so a mean-square
     stable loop has a stationary second moment (not a periodic one); the limit of

@@ -1,0 +1,190 @@
+"""Analytic table (netsusp_core.analytic) against the 100-seed Monte Carlo of the same table.
+
+``python -m benchmarks.bench_analytic [--repeats R] [--seeds S] [--out BENCHMARKS.md]``
+
+Both sides compute the figures of Tables 2-4 (3 roads x 8 rows x 4 controllers = 96
+cases) for the same, already designed, laws: the Monte Carlo draws each row's
+realisation (road phases and packet fates of S seeds) and runs every controller on it
+(as ``netsusp tables`` does), the analytic side computes E[J], the RMS figures and
+E[PDS] of every case.  Designs and the mean-square radii (ARPACK, the same for both
+tables: ``netsusp tables`` computes rho_ms for its Monte Carlo too) are computed once
+outside the timing and reported separately.  Medians of interleaved repeats in one run;
+BLAS pinned to one thread before numpy is imported.  The section is written between
+``<!-- analytic -->`` markers of the output file (other sections are kept).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from netsusp_core.analytic import AnalyticResult, expected_costs  # noqa: E402
+from netsusp_core.channels import ChannelModel, check_delay_bound  # noqa: E402
+from netsusp_core.design import ControlLaw, NetworkedSystem, design  # noqa: E402
+from netsusp_core.experiments import PAPER_CONTROLLERS, load_paper_tables  # noqa: E402
+from netsusp_core.metrics import summarise  # noqa: E402
+from netsusp_core.plant import discretise  # noqa: E402
+from netsusp_core.road import RoadParameters, exosystem  # noqa: E402
+from netsusp_core.simulator import LoopSpec, draw_realisation, simulate  # noqa: E402
+from netsusp_core.stability import stability_report  # noqa: E402
+
+Row = tuple[LoopSpec, list[ControlLaw], list[float]]
+
+
+def build_rows() -> tuple[list[Row], float, float]:
+    """Every row of Tables 2-4 with its designed laws and radii; design and radius times."""
+    paper = load_paper_tables()
+    T = float(paper["sample_period_s"])
+    plant = discretise(T)
+    laws: dict[tuple[int, int, str], ControlLaw] = {}
+    rhos: dict[tuple[int, int, str, float, float], float] = {}
+    rows: list[Row] = []
+    t_design = t_rho = 0.0
+    for tab in paper["tables"]:
+        road = RoadParameters(gd0=float(tab["gd0"]))
+        exo = exosystem(T, road)
+        n_ticks = round(road.length / road.velocity / T)
+        for prow in tab["rows"]:
+            m_sc = check_delay_bound("m_sc", prow["m_sc_s"], T)
+            m_ca = check_delay_bound("m_ca", prow["m_ca_s"], T)
+            system = NetworkedSystem(plant, exo, m_sc, m_ca)
+            spec = LoopSpec(system, ChannelModel(m_sc, float(prow["delta_sc"])),
+                            ChannelModel(m_ca, float(prow["delta_ca"])), n_ticks)
+            row_laws, radii = [], []
+            for name in PAPER_CONTROLLERS:
+                t0 = time.perf_counter()
+                if (m_sc, m_ca, name) not in laws:
+                    laws[(m_sc, m_ca, name)] = design(system, name).law
+                law = laws[(m_sc, m_ca, name)]
+                t1 = time.perf_counter()
+                key = (m_sc, m_ca, name, prow["delta_sc"], prow["delta_ca"])
+                if key not in rhos:  # the radius does not depend on the road
+                    rhos[key] = stability_report(
+                        system, law, spec.sensor_to_controller.effective_delivery,
+                        spec.controller_to_actuator.effective_delivery).rho_mean_square
+                radii.append(rhos[key])
+                t_design, t_rho = t_design + t1 - t0, t_rho + time.perf_counter() - t1
+                row_laws.append(law)
+            rows.append((spec, row_laws, radii))
+    return rows, t_design, t_rho
+
+
+def monte_carlo_table(rows: list[Row], seeds: int) -> list[tuple[float, float]]:
+    """(mean, std) of J of every case over ``seeds`` seeds (one realisation per row)."""
+    out = []
+    for spec, laws, _ in rows:
+        real = draw_realisation(spec, range(seeds))
+        for law in laws:
+            mean, std = summarise(simulate(spec, law, realisation=real)
+                                  .metrics(spec.system.weights))
+            out.append((mean.j, std.j))
+    return out
+
+
+def analytic_table(rows: list[Row], reuse: bool) -> list[AnalyticResult]:
+    cases = [(spec, law) for spec, laws, _ in rows for law in laws]
+    radii = [r for _, _, rs in rows for r in rs]
+    return expected_costs(cases, rho_ms=radii, reuse_amplitude=reuse)
+
+
+def run(repeats: int, seeds: int) -> tuple[dict[str, float], str]:
+    rows, t_design, t_rho = build_rows()
+    t_mc: list[float] = []
+    t_an: list[float] = []
+    t_an_reuse: list[float] = []
+    mc: list[tuple[float, float]] = []
+    an: list[AnalyticResult] = []
+    for i in range(repeats):  # interleaved, so load changes hit all three alike
+        sys.stderr.write(f"bench analytic: repeat {i + 1}/{repeats}\n")
+        t0 = time.perf_counter()
+        mc = monte_carlo_table(rows, seeds)
+        t_mc.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        an = analytic_table(rows, reuse=False)
+        t_an.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        an_reuse = analytic_table(rows, reuse=True)
+        t_an_reuse.append(time.perf_counter() - t0)
+    assert all(a.j == b.j or abs(a.j / b.j - 1) < 1e-9 for a, b in zip(an, an_reuse, strict=True)
+               if a.bounded)
+    diffs = [abs(a.j / m[0] - 1) for a, m in zip(an, mc, strict=True) if a.bounded]
+    # 95 % half-width of the Monte-Carlo mean, relative (normal quantile: S = 100)
+    widths = [1.96 * m[1] / np.sqrt(seeds - 1) / m[0] for a, m in zip(an, mc, strict=True)
+              if a.bounded]
+    med_mc, med_an, med_re = (statistics.median(t) for t in (t_mc, t_an, t_an_reuse))
+    figures: dict[str, float] = {
+        "cases (3 tables x 8 rows x 4 controllers)": len(an),
+        "bounded cases (rho_ms < 1)": sum(a.bounded for a in an),
+        f"Monte-Carlo table, {seeds} seeds [s]": med_mc,
+        "analytic table, every case computed [s]": med_an,
+        "analytic table, cases differing only in G_d computed once [s]": med_re,
+        "ratio Monte Carlo / analytic (every case)": med_mc / med_an,
+        "ratio Monte Carlo / analytic (G_d reuse)": med_mc / med_re,
+        "per case: Monte Carlo [ms]": 1e3 * med_mc / len(an),
+        "per case: analytic [ms]": 1e3 * med_an / len(an),
+        "designs, once, not timed above [s]": t_design,
+        "rho_ms (ARPACK), once, not timed above [s]": t_rho,
+        "largest |E[J] analytic / J Monte Carlo - 1| (bounded cases)": float(np.max(diffs)),
+        "Monte-Carlo 95 % half-width of J, relative: smallest": float(np.min(widths)),
+        "Monte-Carlo 95 % half-width of J, relative: largest": float(np.max(widths)),
+    }
+    met = med_mc / med_an >= 100
+    verdict = ("The issue's target (analytic >= 100x faster than the 100-seed Monte Carlo) is "
+               "met." if met else "**The issue's target (analytic >= 100x faster than the "
+               "100-seed Monte Carlo) is not met**: ")
+    note = (
+        f"`python -m benchmarks.bench_analytic` (benchmarks/bench_analytic.py), {repeats} "
+        "interleaved repeats, medians, BLAS on one thread. Both sides produce the figures of "
+        "Tables 2-4 for the same designed laws; designs and the mean-square radii (which "
+        "`netsusp tables` computes for its Monte Carlo too) are outside the timing. "
+        + verdict + "the engine is vectorised over seeds, so a 100-seed run costs about as much Python "
+        "per tick as one seed, while the analytic recursion updates an (n + r)^2 second "
+        "moment per tick (n = 28 / 37 states, r = 4 / 5 road functionals; about 1e5 "
+        "multiply-adds per tick, 200 ticks). What the analytic side buys is the absence of "
+        "sampling noise (the half-widths below): halving the Monte Carlo's interval costs 4x "
+        "the seeds, the analytic figure is exact up to rounding. Reuse across G_d is exact (every second moment is proportional "
+        "to G_d) and is reported separately."
+    )
+    return figures, note
+
+
+def _section(figures: dict[str, float], note: str) -> str:
+    lines = ["<!-- analytic -->", "## Analytic expected cost against the Monte Carlo "
+             "(netsusp_core.analytic)", "", note, "", "| | |", "|---|---|"]
+    for k, v in figures.items():
+        lines.append(f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |")
+    return "\n".join(lines + ["<!-- /analytic -->"]) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=100)
+    ap.add_argument("--out", default="BENCHMARKS.md")
+    args = ap.parse_args(argv)
+    figures, note = run(args.repeats, args.seeds)
+    section = _section(figures, note)
+    path = Path(args.out)
+    old = path.read_text(encoding="utf-8") if path.exists() else ""
+    if "<!-- analytic -->" in old:
+        start, end = old.index("<!-- analytic -->"), old.index("<!-- /analytic -->") + 18
+        text = old[:start] + section.rstrip("\n") + old[end:]
+    else:
+        text = old.rstrip("\n") + "\n\n" + section
+    path.write_text(text, encoding="utf-8")
+    sys.stdout.write(section)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -134,7 +134,7 @@ def run(repeats: int, seeds: int) -> tuple[dict[str, float], str]:
         "per case: analytic [ms]": 1e3 * med_an / len(an),
         "designs, once, not timed above [s]": t_design,
         "rho_ms (ARPACK), once, not timed above [s]": t_rho,
-        "largest |E[J] analytic / J Monte Carlo - 1| (bounded cases)": float(np.max(diffs)),
+        "largest relative difference, E[J] analytic against mean J Monte Carlo (bounded cases)": float(np.max(diffs)),
         "Monte-Carlo 95 % half-width of J, relative: smallest": float(np.min(widths)),
         "Monte-Carlo 95 % half-width of J, relative: largest": float(np.max(widths)),
     }

@@ -117,13 +117,17 @@ def _ge_weight(seq: tuple[int, ...], ge: GilbertElliott) -> float:
 @pytest.mark.parametrize("controller", ["paper", "paper_ts", "lqr"])
 @pytest.mark.parametrize("burst", [False, True])
 def test_enumerated_fates_equal_analytic_moments(plant, exo, controller, burst) -> None:
-    """Every fate sequence of a 6-tick run with m = (1, 2): the exact expectation."""
+    """Every fate sequence of a 6-tick run with m = (1, 2): the exact expectation.
+
+    ``burst``: Gilbert-Elliott losses on both channels (a joint chain of 4 states).
+    """
     m_sc, m_ca, N = 1, 2, 6
     system = NetworkedSystem(plant, exo, m_sc, m_ca)
     law = design(system, controller).law
     ge = GilbertElliott(0.3, 0.4, loss_good=0.1, loss_bad=0.8)
+    ge_ca = GilbertElliott(0.2, 0.5, loss_good=0.05, loss_bad=0.7)
     sc = ChannelModel(m_sc, 0.7, burst=ge if burst else None)
-    ca = ChannelModel(m_ca, 0.55)
+    ca = ChannelModel(m_ca, 0.55, burst=ge_ca if burst else None)
     spec = LoopSpec(system, sc, ca, N)
     n_sc, n_ca = N - m_sc, N - m_ca  # packets released inside the run
     seqs = list(itertools.product((0, 1), repeat=n_sc + n_ca))
@@ -135,7 +139,8 @@ def test_enumerated_fates_equal_analytic_moments(plant, exo, controller, burst) 
     for i, s in enumerate(seqs):
         use_sc[i, :n_sc], use_ca[i, :n_ca] = s[:n_sc], s[n_sc:]
         w_sc = _ge_weight(s[:n_sc], ge) if burst else _bernoulli_weight(s[:n_sc], 0.7)
-        weights[i] = w_sc * _bernoulli_weight(s[n_sc:], 0.55)
+        w_ca = _ge_weight(s[n_sc:], ge_ca) if burst else _bernoulli_weight(s[n_sc:], 0.55)
+        weights[i] = w_sc * w_ca
     assert weights.sum() == pytest.approx(1.0, abs=1e-12)
     sq = engine_square_means(spec, law, np.tile(ph, (len(seqs), 1)),
                              np.repeat(use_sc, M, axis=0), np.repeat(use_ca, M, axis=0))

@@ -97,63 +97,80 @@ def analytic_table(rows: list[Row], reuse: bool) -> list[AnalyticResult]:
     return expected_costs(cases, rho_ms=radii, reuse_amplitude=reuse)
 
 
+def radii_table(rows: list[Row]) -> list[float]:
+    """rho_ms of every case as ``netsusp tables`` computes it (stability_report per case)."""
+    return [stability_report(spec.system, law, spec.sensor_to_controller.effective_delivery,
+                             spec.controller_to_actuator.effective_delivery).rho_mean_square
+            for spec, laws, _ in rows for law in laws]
+
+
 def run(repeats: int, seeds: int) -> tuple[dict[str, float], str]:
-    rows, t_design, t_rho = build_rows()
-    t_mc: list[float] = []
-    t_an: list[float] = []
-    t_an_reuse: list[float] = []
+    rows, t_design, _ = build_rows()
+    cases = [(spec, law) for spec, laws, _ in rows for law in laws]
+    times: dict[str, list[float]] = {k: [] for k in ("mc", "rho", "an", "an_rho", "an_reuse")}
     mc: list[tuple[float, float]] = []
     an: list[AnalyticResult] = []
-    for i in range(repeats):  # interleaved, so load changes hit all three alike
+    for i in range(repeats):  # interleaved, so load changes hit all alike
         sys.stderr.write(f"bench analytic: repeat {i + 1}/{repeats}\n")
         t0 = time.perf_counter()
         mc = monte_carlo_table(rows, seeds)
-        t_mc.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        t1 = time.perf_counter()
+        radii_table(rows)
+        t2 = time.perf_counter()
         an = analytic_table(rows, reuse=False)
-        t_an.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        an_reuse = analytic_table(rows, reuse=True)
-        t_an_reuse.append(time.perf_counter() - t0)
-    assert all(a.j == b.j or abs(a.j / b.j - 1) < 1e-9 for a, b in zip(an, an_reuse, strict=True)
-               if a.bounded)
+        t3 = time.perf_counter()
+        an_own = expected_costs(cases, reuse_amplitude=False)
+        t4 = time.perf_counter()
+        an_reuse = expected_costs(cases)
+        t5 = time.perf_counter()
+        for key, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
+            times[key].append(dt)
+    for a, b, c in zip(an, an_own, an_reuse, strict=True):
+        assert a.bounded == b.bounded == c.bounded
+        assert not a.bounded or abs(b.j / a.j - 1) < 1e-9 and abs(c.j / a.j - 1) < 1e-9
     diffs = [abs(a.j / m[0] - 1) for a, m in zip(an, mc, strict=True) if a.bounded]
     # 95 % half-width of the Monte-Carlo mean, relative (normal quantile: S = 100)
     widths = [1.96 * m[1] / np.sqrt(seeds - 1) / m[0] for a, m in zip(an, mc, strict=True)
               if a.bounded]
-    med_mc, med_an, med_re = (statistics.median(t) for t in (t_mc, t_an, t_an_reuse))
+    med = {k: statistics.median(v) for k, v in times.items()}
+    ratio_figures = med["mc"] / med["an"]
     figures: dict[str, float] = {
         "cases (3 tables x 8 rows x 4 controllers)": len(an),
         "bounded cases (rho_ms < 1)": sum(a.bounded for a in an),
-        f"Monte-Carlo table, {seeds} seeds [s]": med_mc,
-        "analytic table, every case computed [s]": med_an,
-        "analytic table, cases differing only in G_d computed once [s]": med_re,
-        "ratio Monte Carlo / analytic (every case)": med_mc / med_an,
-        "ratio Monte Carlo / analytic (G_d reuse)": med_mc / med_re,
-        "per case: Monte Carlo [ms]": 1e3 * med_mc / len(an),
-        "per case: analytic [ms]": 1e3 * med_an / len(an),
-        "designs, once, not timed above [s]": t_design,
-        "rho_ms (ARPACK), once, not timed above [s]": t_rho,
-        "largest relative difference, E[J] analytic against mean J Monte Carlo (bounded cases)": float(np.max(diffs)),
+        f"Monte Carlo, {seeds} seeds, figures of every case [s]": med["mc"],
+        "rho_ms of every case as netsusp tables computes it (stability_report) [s]": med["rho"],
+        "analytic figures of every case, rho_ms given [s]": med["an"],
+        "analytic figures and own rho_ms, every case [s]": med["an_rho"],
+        "analytic figures and own rho_ms, cases differing only in G_d once [s]": med["an_reuse"],
+        "ratio: Monte-Carlo figures / analytic figures (rho_ms given)": ratio_figures,
+        "ratio: Monte Carlo + stability_report / analytic with own rho_ms": (
+            (med["mc"] + med["rho"]) / med["an_rho"]),
+        "ratio: the same, analytic with G_d reuse": (med["mc"] + med["rho"]) / med["an_reuse"],
+        "per case: Monte Carlo [ms]": 1e3 * med["mc"] / len(an),
+        "per case: analytic, rho_ms given [ms]": 1e3 * med["an"] / len(an),
+        "designs (8 laws), once, not timed above [s]": t_design,
+        "largest relative difference, E[J] analytic against mean J Monte Carlo (bounded cases)":
+            float(np.max(diffs)),
         "Monte-Carlo 95 % half-width of J, relative: smallest": float(np.min(widths)),
         "Monte-Carlo 95 % half-width of J, relative: largest": float(np.max(widths)),
     }
-    met = med_mc / med_an >= 100
+    met = ratio_figures >= 100
     verdict = ("The issue's target (analytic >= 100x faster than the 100-seed Monte Carlo) is "
-               "met." if met else "**The issue's target (analytic >= 100x faster than the "
+               "met; " if met else "**The issue's target (analytic >= 100x faster than the "
                "100-seed Monte Carlo) is not met**: ")
     note = (
         f"`python -m benchmarks.bench_analytic` (benchmarks/bench_analytic.py), {repeats} "
-        "interleaved repeats, medians, BLAS on one thread. Both sides produce the figures of "
-        "Tables 2-4 for the same designed laws; designs and the mean-square radii (which "
-        "`netsusp tables` computes for its Monte Carlo too) are outside the timing. "
-        + verdict + "the engine is vectorised over seeds, so a 100-seed run costs about as much Python "
-        "per tick as one seed, while the analytic recursion updates an (n + r)^2 second "
-        "moment per tick (n = 28 / 37 states, r = 4 / 5 road functionals; about 1e5 "
-        "multiply-adds per tick, 200 ticks). What the analytic side buys is the absence of "
-        "sampling noise (the half-widths below): halving the Monte Carlo's interval costs 4x "
-        "the seeds, the analytic figure is exact up to rounding. Reuse across G_d is exact (every second moment is proportional "
-        "to G_d) and is reported separately."
+        "interleaved repeats, medians, BLAS on one thread, one run. Both sides produce the "
+        "figures of Tables 2-4 for the same designed laws (designs outside the timing). "
+        + verdict + "the engine is vectorised over seeds, so a 100-seed run costs about as "
+        "much Python per tick as one seed, while the analytic recursion updates an "
+        "(n + r)^2 second moment per tick (n = 28 / 37 states, r = 4 / 5 road functionals; "
+        "about 1e5 multiply-adds per tick, 200 ticks). What the analytic side buys is the "
+        "absence of sampling noise (the half-widths below): halving the Monte Carlo's "
+        "interval costs 4x the seeds, the analytic figure is exact up to rounding. "
+        "netsusp_core.analytic computes its own rho_ms (ARPACK, 6 eigenvalues, 40 Krylov "
+        "vectors, a vectorised product); reuse across G_d is exact (every second moment is "
+        "proportional to G_d)."
     )
     return figures, note
 

@@ -540,19 +540,27 @@ def _mean_square_radius(spec: LoopSpec, law: ControlLaw, tol: float = 1e-9) -> f
     pi_all, P, _ = _mode_probabilities(spec, K)
     pi = pi_all[-1]
     ns, n = pi.shape[0], A.shape[1]
-    At = A.transpose(0, 2, 1)
+    # sqrt(pi_j(theta)) A_j, so that sum_j pi_j A_j X A_j' = sum_j (w A_j) X (w A_j)'.
+    Aw = np.sqrt(pi)[:, :, None, None] * A[None]  # (ns, 4, n, n)
+    Awt = np.ascontiguousarray(Aw.transpose(0, 1, 3, 2))
+    PT = np.ascontiguousarray(P.T)
 
     def apply(v: FloatArray) -> FloatArray:
-        X = v.reshape(ns, n, n)
-        T = np.einsum("tj,tjab->tab", pi, A[None] @ X[:, None] @ At[None])
-        out: FloatArray = np.einsum("tu,tab->uab", P, T).ravel()
+        X = v.reshape(ns, 1, n, n)
+        T = (Aw @ X @ Awt).sum(axis=1)  # (ns, n, n)
+        out: FloatArray = (PT @ T.reshape(ns, n * n)).ravel()
         return out
 
     size = ns * n * n
     v0 = np.tile(np.eye(n).ravel(), ns)
     op = scipy.sparse.linalg.LinearOperator((size, size), matvec=apply, dtype=np.float64)
     try:
-        vals = scipy.sparse.linalg.eigs(op, k=1, which="LM", tol=tol, maxiter=20000, v0=v0)[0]
+        # Several eigenvalues and a wide Krylov space: with k = 1 ARPACK can settle on one
+        # of a cluster of nearly equal moduli (0.97042 for 0.97053, or 0.915 for 0.944, in
+        # rows of Tables 2-4, against a dense eigvals of the n^2 x n^2 operator).
+        k = min(6, size - 2)
+        vals = scipy.sparse.linalg.eigs(op, k=k, which="LM", tol=tol, maxiter=20000, v0=v0,
+                                        ncv=min(max(40, 2 * k + 1), size - 1))[0]
         return float(np.max(np.abs(vals)))
     except scipy.sparse.linalg.ArpackNoConvergence as exc:
         raise SolverError(f"mean-square radius: ARPACK did not converge (n^2 theta={size})"

@@ -157,7 +157,8 @@ def analytic_markdown(result: TablesResult, params: QuarterCarParameters,
     plant = discretise(T, params)
     by_table = {t["table"]: t for t in paper["tables"]}
     laws: dict[tuple[int, int, str], ControlLaw] = {}  # the design does not use the amplitude
-    cases, where = [], []
+    cases: list[tuple[LoopSpec, ControlLaw]] = []
+    where: list[tuple[int, int, str]] = []
     for tab in result.tables:
         exo = exosystem(T, RoadParameters(gd0=float(by_table[tab.table]["gd0"])), params)
         for i, row in enumerate(tab.rows):
@@ -173,19 +174,19 @@ def analytic_markdown(result: TablesResult, params: QuarterCarParameters,
                 if key not in laws:
                     laws[key] = design(system, name).law
                 cases.append((spec, laws[key]))
-                where.append((tab.table, i, name, c.rho_ms))
+                where.append((tab.table, i, name))
     t0 = time.perf_counter()
-    results = expected_costs(cases, rho_ms=[w[3] for w in where])
+    results = expected_costs(cases)  # its own radii: stability_report's k = 1 ARPACK can miss
     elapsed = time.perf_counter() - t0
     found: dict[tuple[int, int, str], AnalyticResult] = {
-        (w[0], w[1], w[2]): r for w, r in zip(where, results, strict=True)}
+        w: r for w, r in zip(where, results, strict=True)}
     S = result.seeds
     lines = ["", "# Analytic expected figures beside the Monte Carlo", "",
              f"netsusp_core.analytic (docs/derivation.md s. 13): E[J] exact for the {S}-seed "
              "runs' model (no wire rounding), RMS = sqrt(E[mean square]) (>= E[RMS], Jensen), "
              "E[PDS]. Monte Carlo: mean [95 % t-interval over seeds]. 'ok': E[J] inside the "
              "interval or within 3 %. 'unbounded': rho_ms >= 1, no finite expectation. "
-             f"Analytic figures of {len(cases)} cases in {elapsed:.3f} s.", ""]
+             f"Analytic figures of {len(cases)} cases (radii included) in {elapsed:.3f} s.", ""]
     for tab in result.tables:
         lines += [f"## Table {tab.table}", ""]
         for name in result.controllers:

@@ -287,3 +287,46 @@ def test_not_covered_inputs_are_refused(system_2_4) -> None:
     with pytest.raises(ParameterError, match="fail-safe"):
         expected_cost(LoopSpec(system_2_4, ChannelModel(2), ChannelModel(4), 50,
                                failsafe=FailSafeLimits()), law)
+
+
+def _dense_radius(system: NetworkedSystem, law, spec: LoopSpec) -> float:
+    """rho of the lifted second-moment operator built densely from Kronecker products."""
+    from netsusp_core.analytic import MODES
+    from netsusp_core.stability import jump_system
+
+    js = jump_system(system, law)
+    sc, ca = channel_chain(spec.sensor_to_controller), channel_chain(spec.controller_to_actuator)
+    P = np.kron(sc.transition, ca.transition)
+    ns = P.shape[0]
+    blocks = []
+    for t in range(ns):
+        pa, pb = sc.usable[t // ca.usable.size], ca.usable[t % ca.usable.size]
+        blocks.append(sum((pa if a else 1 - pa) * (pb if b else 1 - pb)
+                          * np.kron(js.modes[(a, b)], js.modes[(a, b)]) for a, b in MODES))
+    n2 = blocks[0].shape[0]
+    big = np.zeros((ns * n2, ns * n2))
+    for t in range(ns):  # X_u(k+1) = sum_t P[t, u] T_t(X_t)
+        for u in range(ns):
+            big[u * n2:(u + 1) * n2, t * n2:(t + 1) * n2] = P[t, u] * blocks[t]
+    return float(np.max(np.abs(np.linalg.eigvals(big))))
+
+
+@pytest.mark.parametrize("burst", [False, True])
+@pytest.mark.parametrize("controller", ["paper", "paper_ts", "lqr"])
+def test_mean_square_radius_equals_dense_eigenvalues(plant, exo, controller, burst) -> None:
+    system = NetworkedSystem(plant, exo, 1, 1)
+    law = design(system, controller).law
+    ge = GilbertElliott(0.2, 0.3, loss_good=0.1, loss_bad=0.9)
+    spec = LoopSpec(system, ChannelModel(1, 0.6, burst=ge if burst else None),
+                    ChannelModel(1, 0.7), 50)
+    a = expected_cost(spec, law)
+    assert a.rho_ms == pytest.approx(_dense_radius(system, law, spec), rel=1e-7)
+
+
+@pytest.mark.slow
+def test_mean_square_radius_in_a_cluster_of_eigenvalues(system_3_8) -> None:
+    """(0.3 s, 0.8 s, 0.4, 0.6), naive LQR: moduli 0.9439, 0.9206, 0.9163 (dense)."""
+    law = design(system_3_8, "lqr").law
+    spec = LoopSpec(system_3_8, ChannelModel(3, 0.4), ChannelModel(8, 0.6), 200)
+    assert expected_cost(spec, law).rho_ms == pytest.approx(
+        _dense_radius(system_3_8, law, spec), rel=1e-7)

@@ -330,3 +330,17 @@ def test_mean_square_radius_in_a_cluster_of_eigenvalues(system_3_8) -> None:
     spec = LoopSpec(system_3_8, ChannelModel(3, 0.4), ChannelModel(8, 0.6), 200)
     assert expected_cost(spec, law).rho_ms == pytest.approx(
         _dense_radius(system_3_8, law, spec), rel=1e-7)
+
+
+def test_tables_analytic_cli_prints_every_row(tmp_path, capsys) -> None:
+    from netsusp_core.cli import main
+
+    rc = main(["tables", "--seeds", "5", "--table", "2", "--controller", "paper",
+               "--controller", "lqr", "--analytic", "--out", str(tmp_path)])
+    assert rc == 0
+    text = (tmp_path / "tables.md").read_text()
+    section = text[text.index("# Analytic expected figures"):]
+    rows = [line for line in section.splitlines() if line.startswith("| (0.")]
+    assert len(rows) == 2 * 8
+    assert sum("unbounded" in line for line in rows) == 4  # lqr at (0.2 s, 0.4 s)
+    assert "95 % t-interval" in capsys.readouterr().out

@@ -32,7 +32,7 @@ from netsusp_core.analytic import (
     steady_state_cost,
 )
 from netsusp_core.channels import ChannelModel, ChannelRealisation, GilbertElliott, Outage
-from netsusp_core.design import NetworkedSystem, design
+from netsusp_core.design import NetworkedSystem, RoadCoupling, design
 from netsusp_core.errors import ParameterError
 from netsusp_core.failsafe import FailSafeLimits
 from netsusp_core.road import RoadParameters, exosystem, initial_state
@@ -84,9 +84,11 @@ def test_road_covariances_equal_phase_grid_average(system_2_4) -> None:
 
 @pytest.mark.parametrize("controller", ["paper", "paper_ts", "lqr"])
 @pytest.mark.parametrize("delays", [(0, 0), (2, 4)])
-def test_no_losses_equals_phase_average_of_engine_runs(plant, exo, controller, delays) -> None:
+@pytest.mark.parametrize("coupling", [RoadCoupling.ZOH, RoadCoupling.CONTINUOUS])
+def test_no_losses_equals_phase_average_of_engine_runs(plant, exo, controller, delays,
+                                                       coupling) -> None:
     """No jumps: the expectation is over phases only (m = 0 and the buffered m = (2, 4))."""
-    system = NetworkedSystem(plant, exo, *delays)
+    system = NetworkedSystem(plant, exo, *delays, coupling=coupling)
     law = design(system, controller).law
     N = 60
     spec = LoopSpec(system, ChannelModel(delays[0]), ChannelModel(delays[1]), N)
@@ -212,7 +214,6 @@ def test_gilbert_elliott_with_late_and_corrupt_packets_agrees_with_monte_carlo(s
 @pytest.mark.slow
 def test_every_row_of_tables_2_to_4_agrees_with_the_100_seed_monte_carlo() -> None:
     from netsusp_core.cli import analytic_markdown
-    from netsusp_core.design import RoadCoupling
     from netsusp_core.experiments import paper_tables
     from netsusp_core.plant import PAPER_TABLE1
 

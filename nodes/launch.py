@@ -190,6 +190,16 @@ def _inner_argv(args: argparse.Namespace, tier: Tier, run_dir: Path) -> list[str
     return argv
 
 
+def _check_vm_results(run_dir: Path) -> None:
+    """The VM writes to the host only inside the project (its read-write 9p share);
+    elsewhere its /tmp, /run are its own tmpfs and the rest of / is read-only, so a run
+    folder outside the project would vanish with the VM."""
+    if not run_dir.is_relative_to(supervise.ROOT):
+        raise NetsuspError(f"--results {run_dir.parent}: on the VM tier the run folder must "
+                           f"be inside the project ({supervise.ROOT}), the only host folder the "
+                           "VM writes to (docs/vm.md)")
+
+
 def _wrapped(tier: Tier, argv: list[str], phases: supervise.PhaseTimes,
              run_dir: Path) -> tuple[int, float]:
     """Run the nodes-only launcher inside the VM or the namespace: (status, start epoch).
@@ -241,10 +251,13 @@ def run(args: argparse.Namespace) -> int:
                            "ends cleanly with partial results instead)")
     if not _inside(tier):
         assert tier is not None
+        if tier is Tier.VM:
+            _check_vm_results(run_dir)
         print(f"netsusp: {why}", flush=True)
         run_dir.mkdir(parents=True, exist_ok=True)
         args.keys = _keys(args, scenario, run_dir)
         (run_dir / STOP_FILE).unlink(missing_ok=True)
+        (run_dir / "launch.json").unlink(missing_ok=True)  # followers: "this run ended"
         rc, inner_started = _wrapped(tier, _inner_argv(args, tier, run_dir), phases, run_dir)
         if rc not in EXIT_OF.values():
             return rc
@@ -253,6 +266,7 @@ def run(args: argparse.Namespace) -> int:
         return _finish(scenario, run_dir, str(tier), started, phases, inner_started, rc)
     configs = _configs(args, tier, scenario)
     run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "launch.json").unlink(missing_ok=True)  # an earlier run's: not yet ended
     args.keys = _keys(args, scenario, run_dir)
     key = "vm" if os.environ.get("NETSUSP_IN_VM") else str(tier or "given")
     outcome = _run_nodes(args, scenario, run_dir, configs, key, phases)

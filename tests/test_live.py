@@ -132,3 +132,22 @@ def test_the_host_follows_a_vm_tier_run_while_it_goes() -> None:
     p, run, seen = _follow_run(DATA / "live_lockstep.toml", "vm", results, 1500)
     _check(p, run, seen)
     shutil.rmtree(results)
+
+
+def test_a_vm_run_folder_outside_the_project_is_refused_before_booting(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from netsusp_nodes import launch, transport
+
+    monkeypatch.setattr(transport, "_vm_available", lambda: True)
+    monkeypatch.delenv("NETSUSP_IN_VM", raising=False)
+
+    def boot(*_: object) -> None:
+        raise AssertionError("the VM was booted")
+
+    monkeypatch.setattr(launch, "_wrapped", boot)
+    rc = launch.main(["--scenario", str(DATA / "live_lockstep.toml"), "--transport", "vm",
+                      "--results", str(tmp_path), "--run-id", "run"])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"--results {tmp_path}" in err and "inside the project" in err
+    assert not (tmp_path / "run").exists()

@@ -127,6 +127,12 @@ done < <(compgen -e)
       *) echo 'export MPLCONFIGDIR=/tmp/matplotlib' ;;
     esac
   fi
+  # The guest's clock comes from the emulated CMOS clock at boot, in whole seconds (up to
+  # ~1 s off the host's: bus.log time stamps are the VM's).  The host writes its own time
+  # to "clock" every 50 ms until the guest says it has set its clock from it (GNU date of
+  # the host root; a torn or missing read leaves the clock as it is).
+  echo 'read -r t </run/netsusp-vm/clock 2>/dev/null && [[ "$t" =~ ^[0-9]+\.[0-9]+$ ]] && date -s "@$t" >/dev/null 2>&1'
+  echo ': >/run/netsusp-vm/clock_set'
   printf 'cd -- %q || exit 125\n' "$cwd"
   printf 'exec'; printf ' %q' "$@"; printf '\n'
 } >"$run/cmd.sh"
@@ -182,6 +188,8 @@ while kill -0 "$qpid" 2>/dev/null; do
   pump "$run/stdout" 1 off_out
   pump "$run/stderr" 2 off_err
   if [ -z "$t_started" ] && [ -s "$run/started" ]; then t_started="$EPOCHREALTIME"; fi
+  clock_set=0; [ -e "$run/clock_set" ] && clock_set=1
+  [ "$clock_set" = 1 ] || echo "$EPOCHREALTIME" >"$run/clock"   # the guest's clock (cmd.sh)
   if [ "${EPOCHREALTIME%.*}" -ge "$deadline" ]; then
     timed_out=1
     kill -TERM "$qpid" 2>/dev/null || true
@@ -189,7 +197,7 @@ while kill -0 "$qpid" 2>/dev/null; do
     kill -KILL "$qpid" 2>/dev/null || true
     break
   fi
-  if [ -z "$t_started" ]; then sleep 0.05; else sleep 0.2; fi
+  if [ -z "$t_started" ] || [ "$clock_set" = 0 ]; then sleep 0.05; else sleep 0.2; fi
 done
 qrc=0
 wait "$qpid" || qrc=$?

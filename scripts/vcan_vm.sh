@@ -6,7 +6,7 @@
 # Inside the VM: vcan0 and vcan1 up, lo up, the host's / visible read-only,
 # the repo read-write at its host path, tmpfs on /tmp, /run and /dev/shm,
 # cwd = the caller's cwd if inside the repo, else the repo root, stdin = /dev/null,
-# NETSUSP_IN_VM=1.  CMD's stdout/stderr stream to this script's stdout/stderr (the
+# NETSUSP_IN_VM=1, the wall clock set from the host's (within ~50 ms).  CMD's stdout/stderr stream to this script's stdout/stderr (the
 # kernel console goes to .cache/vm/last-console.log instead); the exit status is
 # CMD's, 124 on timeout, 125 if the VM failed before reporting one.
 #

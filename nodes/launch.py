@@ -31,7 +31,8 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--restart", action="store_true", help="realtime: restart a sensor or "
                     "controller that dies or hangs (at most 3 times each); it rejoins while "
                     "the actuator is fail-safe")
+    ap.add_argument("--mqtt", nargs="?", const="localhost:1883", metavar="HOST[:PORT]",
+                    help="publish the run live to this MQTT broker (default localhost:1883): "
+                    "a telemetry process on this host follows bus.log (docs/telemetry.md)")
     ap.add_argument("--nodes-only", action="store_true", help=argparse.SUPPRESS)
     return ap
 
@@ -439,6 +443,41 @@ def _timing(run_dir: Path, started: float, finish_s: float,
     return {k: v for k, v in out.items() if v >= 0}
 
 
+@contextmanager
+def _telemetry(args: argparse.Namespace) -> Iterator[None]:
+    """``--mqtt``: the telemetry process, on this host, following the run's bus.log on any
+    tier; stopped (SIGTERM: it reads the log to its end, publishes the summary) after the
+    run's report is written.  Its own session: a Ctrl-C reaches it only through us."""
+    if not args.mqtt or args.nodes_only:
+        yield
+        return
+    try:
+        scenario = load_scenario(args.scenario)
+        run_dir = _run_dir(args, scenario)
+    except NetsuspError:  # run() says why
+        yield
+        return
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "bus.log").unlink(missing_ok=True)  # an earlier run's, under the same name
+    keys = None
+    if scenario.frame_format is FrameFormat.FD and args.keys != "none":
+        keys = str(Path(args.keys).resolve()) if args.keys else str(run_dir / "run.keys.json")
+    command = [sys.executable, "-m", "netsusp_nodes.telemetry", "--scenario",
+               str(Path(args.scenario).resolve()), "--follow", str(run_dir / "bus.log"),
+               "--run-dir", str(run_dir), "--mqtt", args.mqtt, "--log-level", args.log_level,
+               *(["--keys", keys] if keys else [])]
+    with open(run_dir / "telemetry.log", "wb") as out:
+        proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True,
+                                env={**os.environ, supervise.PARENT_ENV: str(os.getpid())})
+    print(f"netsusp: MQTT telemetry to {args.mqtt}, topics netsusp/{run_dir.name}/# "
+          "(docs/telemetry.md)", flush=True)
+    try:
+        yield
+    finally:
+        supervise.terminate({"telemetry": proc}, grace_s=20.0)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``netsusp-run`` / ``make run``."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -448,7 +487,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)  # backends warn at import time
     try:
-        return run(args)
+        with _telemetry(args):
+            return run(args)
     except BusError as exc:
         print(f"netsusp-run: error: {exc}", file=sys.stderr)
         return 3

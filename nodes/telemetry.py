@@ -1,0 +1,713 @@
+"""Telemetry node: the run's frames as MQTT messages (docs/telemetry.md), listen-only.
+
+It reads a python-can bus (the nodes' bus options; it never sends) or follows a growing
+candump -L log (``--follow results/<run>/bus.log``, what the launcher's ``--mqtt`` does on
+every tier), decodes every frame with the run's DBC (and its SecOC keys, so that forged
+frames are counted, not shown) and publishes, under ``netsusp/<run>/``: ``tick`` (QoS 0,
+one per plant tick, in order), ``metrics`` (QoS 0, at most 10 a second of bus time),
+``status/<node>`` and ``faults`` (QoS 1), ``telemetry`` (QoS 1, its own counters) and at the
+end ``summary`` (QoS 1, retained: the run's metrics.json and the counters).
+
+Two parts: :class:`TelemetryState`, a pure aggregator (frames in, :class:`Publication` s
+out; no clock but the frames' time stamps, no I/O), which ``netsusp monitor`` can run
+in-process, and :class:`MqttPublisher` (aiomqtt 2.x), which a bounded queue separates
+from the frame reader: when the broker is down or slow, publications are dropped and
+counted, and it reconnects with exponential backoff.  Nothing here can make a node wait:
+it is its own process, reading a file (or a bus) the nodes never wait on.
+
+    netsusp-telemetry --scenario scenarios/table2_a.toml --follow results/RUN/bus.log \\
+                      --mqtt localhost:1883 --run-dir results/RUN
+    netsusp-telemetry --scenario scenarios/table2_a.toml -i socketcan -c vcan0 --mqtt
+
+Exit status: 0 done, 2 bad input, 3 the bus could not be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import collections
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import can
+import numpy as np
+
+from netsusp_core.buffers import NO_STAMP, PlayoutBuffer
+from netsusp_core.cli import OneLineParser
+from netsusp_core.errors import BusError, NetsuspError
+from netsusp_core.failsafe import ActuatorMode, ActuatorWatchdog
+from netsusp_core.files import write_json
+from netsusp_core.metrics import RunningRms
+from netsusp_core.protocol import (
+    ActuatorCommand,
+    Codec,
+    FailSafeReason,
+    FaultChannel,
+    FaultStats,
+    Identity,
+    KeyRing,
+    NodeId,
+    NodeState,
+    NodeStatus,
+    PlantTruth,
+    SamplePart,
+    Security,
+    SensorSample,
+    SyncRecord,
+    unwrap_stamp,
+)
+from netsusp_core.protocol.secoc import read_key_file
+from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
+
+from .supervise import HEARTBEAT_TIMEOUT_S
+
+__all__ = ["Publication", "TelemetryState", "MqttPublisher", "parse_broker", "reader_codec",
+           "TOPIC_ROOT", "main"]
+
+log = logging.getLogger("netsusp.telemetry")
+#: Every topic is ``netsusp/<run>/<suffix>``.
+TOPIC_ROOT = "netsusp"
+CHANNELS = ("sensor_to_controller", "controller_to_actuator")
+NODES = ("plant", "sensor", "controller", "injector")
+STATE_NAMES = {NodeState.STARTING: "starting", NodeState.RUNNING: "running",
+               NodeState.DEGRADED: "degraded", NodeState.FAIL_SAFE: "failsafe"}
+MODE_NAMES = {ActuatorMode.NORMAL: "normal", ActuatorMode.FAIL_SAFE: "failsafe",
+              ActuatorMode.RECOVERING: "recovering"}
+#: A node whose NODE_STATUS has not been seen for this long (bus time) is "silent" [s]:
+#: the launcher's supervision's figure.
+SILENT_AFTER_S = HEARTBEAT_TIMEOUT_S
+#: Realtime latency percentiles are over this many most recent ticks.
+LATENCY_WINDOW = 4096
+#: Stamps remembered to count distinct packets (duplicates, delays) [ticks].
+STAMP_MEMORY = 1024
+
+
+class Publication(NamedTuple):
+    """One MQTT message: topic suffix (after ``netsusp/<run>/``), JSON payload, QoS, retain."""
+
+    topic: str
+    payload: dict[str, Any]
+    qos: int
+    retain: bool = False
+
+
+def reader_codec(scenario: Scenario, keys: str | None) -> Codec:
+    """The codec a listener reads the run with: with the run's key file it verifies every
+    MAC as a receiver does, so that frames someone else sent do not enter the figures."""
+    if not keys or keys == "none" or scenario.frame_format is not FrameFormat.FD:
+        return Codec(scenario.dbc_path)
+    trip, all_keys, _ = read_key_file(keys)
+    return Codec(scenario.dbc_path, Security(KeyRing(trip, all_keys), "plant"))
+
+
+@dataclass
+class _NodeHealth:
+    """What one node's NODE_STATUS frames said, and when [bus time, epoch s]."""
+
+    name: str
+    state: str = "unknown"
+    reason: str | None = None
+    tick: int = 0
+    bus_errors: int = 0
+    e2e_errors: int = 0
+    deadline_misses: int = 0
+    heartbeats: int = 0
+    last_seen: float | None = None
+    published_at: float | None = None
+    published_as: tuple[str, str | None] | None = None
+
+    def payload(self, now: float) -> dict[str, Any]:
+        return {"node": self.name, "state": self.state, "failsafe_reason": self.reason,
+                "tick": self.tick, "bus_errors": self.bus_errors, "e2e_errors": self.e2e_errors,
+                "deadline_misses": self.deadline_misses, "heartbeats": self.heartbeats,
+                "last_seen_s": None if self.last_seen is None else max(0.0, now - self.last_seen),
+                "last_seen_at_s": self.last_seen}
+
+
+@dataclass
+class _Window:
+    """Tick k's window: the frames between SYNC(k) and SYNC(k+1)."""
+
+    k: int
+    sync_at: float
+
+
+class TelemetryState:
+    """The run as its frames tell it: per-tick records, running figures, node health.
+
+    Pure: :meth:`on_frame` takes one received frame and returns what to publish; its only
+    time is the frames' receive time stamps (bus time), so a recorded bus.log gives the
+    same publications as the live bus.  Tick k is complete when SYNC(k+1) arrives (or the
+    plant's final NODE_STATUS, or :meth:`finish`); buffer 1 and 2 are replayed with the
+    nodes' own :class:`~netsusp_core.buffers.PlayoutBuffer` and the actuator's watchdog,
+    so that the stamps, freshness and applied force are those the nodes used -- exactly in
+    lockstep, where a node's buffer sees precisely the frames of its tick's window; in
+    realtime the window is the nearest the bus shows (docs/telemetry.md).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    keys : str, optional
+        The run's SecOC key file (CAN FD): verify MACs as the receivers do.
+    passive : bool
+        Compute the passive suspension on the run's road
+        (:func:`netsusp_core.prediction.passive_prediction`) for ``passive_rms``.
+    metrics_interval_s, status_interval_s : float
+        Least bus time between two ``metrics`` / between two unchanged ``status``,
+        ``faults`` messages [s].
+    """
+
+    def __init__(self, scenario: Scenario, *, keys: str | None = None, passive: bool = True,
+                 metrics_interval_s: float = 0.1, status_interval_s: float = 1.0) -> None:
+        self.scenario, self.n_ticks, self.T = scenario, scenario.n_ticks, scenario.sample_period_s
+        self.codec = reader_codec(scenario, keys)
+        system = scenario.system()
+        self.m = {"sensor_to_controller": system.m_sc, "controller_to_actuator": system.m_ca}
+        self.C, self.E = system.plant.C, system.plant.E[:, 0]  # y_c = C x + E u  (3,4), (3,)
+        self.buffer1 = PlayoutBuffer(system.m_sc, 1)  # only the stamps matter here
+        self.buffer2 = PlayoutBuffer(system.m_ca, 1)  # force u(k) [N]
+        self.watchdog = (None if scenario.failsafe is None
+                         else ActuatorWatchdog(scenario.failsafe, system.m_ca, 1))
+        self.truths = self.codec.assembler(PlantTruth)
+        self.samples = {Identity.TX: self.codec.assembler(SensorSample),
+                        Identity.RX: self.codec.assembler(SensorSample)}
+        self.metrics_interval_s, self.status_interval_s = metrics_interval_s, status_interval_s
+        self.realtime = scenario.mode is Mode.REALTIME
+        self._passive = self._passive_sums(scenario) if passive else None
+        self.window: _Window | None = None
+        self.ticks_total = 0  # ticks published
+        self.frames = 0
+        self.bus_time = 0.0  # newest receive time stamp [epoch s]
+        self._truth: dict[int, PlantTruth] = {}
+        self._truth_at: dict[int, float] = {}  # first PLANT_TRUTH frame of k [epoch s]
+        self._sent: dict[str, set[int]] = {c: set() for c in CHANNELS}
+        self._delivered: dict[str, set[int]] = {c: set() for c in CHANNELS}
+        self._counts = {c: {"sent": 0, "delivered": 0} for c in CHANNELS}
+        self._holds = dict.fromkeys(CHANNELS, 0)
+        self.invalid_commands = 0
+        self.rejected: collections.Counter[str] = collections.Counter()
+        self.authenticated = 0
+        self.rms = RunningRms("sma", "sd", "td", "u")
+        self.latencies: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        self.latency_max_ms = 0.0
+        self._rate: collections.deque[tuple[float, int]] = collections.deque()
+        self._metrics_at: float | None = None
+        self.health = {n: _NodeHealth(n) for n in NODES}
+        self.faults: dict[str, dict[str, int]] = {}
+        self._faults_at: float | None = None
+        self._faults_changed = False
+        self._last_k = -1  # the newest tick published
+        self.done = False  # the plant said it finished (NODE_STATUS tick N)
+        self._finished = False
+
+    @staticmethod
+    def _passive_sums(scenario: Scenario) -> np.ndarray:
+        """Cumulative sums of squares of the passive SMA, SD, TD: (N, 3)."""
+        from netsusp_core.prediction import passive_prediction
+
+        y = passive_prediction(scenario).y[0]  # (N, 3) [m/s^2, m, m]
+        sums: np.ndarray = np.cumsum(np.square(y), axis=0)
+        return sums
+
+    # -- frames in -------------------------------------------------------------
+    def on_frame(self, msg: can.Message) -> list[Publication]:
+        """One received frame (in bus order); what it completes, to publish."""
+        out: list[Publication] = []
+        self.frames += 1
+        stamp = float(msg.timestamp or self.bus_time)
+        self.bus_time = max(self.bus_time, stamp)
+        reference = self.window.k if self.window is not None else 0
+        result = self.codec.decode(msg, check=False, reference_tick=reference)
+        if not result.ok:
+            assert result.reason is not None
+            self.rejected[result.reason.value] += 1
+            return out
+        self.authenticated += bool(result.authenticated)
+        rec = result.record
+        if isinstance(rec, SyncRecord):
+            out += self._on_sync(rec.tick, stamp)
+        elif isinstance(rec, SamplePart | PlantTruth | SensorSample):
+            self._on_sample_part(rec, result.identity, reference, stamp)
+        elif isinstance(rec, ActuatorCommand):
+            self._on_command(rec, result.identity, reference, stamp)
+        elif isinstance(rec, NodeStatus) and result.message == f"NODE_STATUS_{rec.node.name}":
+            out += self._on_status(rec, reference, stamp)
+        elif isinstance(rec, FaultStats):
+            self._on_faults(rec)
+        out += self._periodic(stamp)
+        return out
+
+    def _on_sync(self, tick: int, at: float) -> list[Publication]:
+        out: list[Publication] = []
+        if self.window is not None:
+            if tick <= self.window.k:
+                return out  # a repeated SYNC: nothing new
+            out += self._close_through(tick - 1)
+        if not self.done:
+            self.window = _Window(tick, at)
+        return out
+
+    def _on_sample_part(self, rec: SamplePart | PlantTruth | SensorSample,
+                        identity: Identity | None, reference: int, at: float) -> None:
+        if isinstance(rec, SamplePart):
+            if rec.message.startswith("PLANT_TRUTH"):
+                truth = self.truths.add(rec)
+                self._truth_at.setdefault(unwrap_stamp(rec.stamp, reference), at)
+                if isinstance(truth, PlantTruth):
+                    self._truth[unwrap_stamp(truth.stamp, reference)] = truth
+                return
+            sample = self.samples[identity or Identity.TX].add(rec)
+        elif isinstance(rec, PlantTruth):
+            k = unwrap_stamp(rec.stamp, reference)
+            self._truth[k], self._truth_at[k] = rec, self._truth_at.get(k, at)
+            return
+        else:
+            sample = rec
+        if sample is None:
+            return
+        stamp = unwrap_stamp(sample.stamp, reference)
+        if identity is Identity.RX:
+            self.buffer1.receive(stamp, 0.0)
+        self._count("sensor_to_controller", identity, stamp)
+
+    def _on_command(self, rec: ActuatorCommand, identity: Identity | None, reference: int,
+                    at: float) -> None:
+        stamp = unwrap_stamp(rec.stamp, reference)
+        if identity is Identity.RX:
+            first = stamp not in self._delivered["controller_to_actuator"]
+            if first and self.realtime and stamp in self._truth_at:
+                ms = (at - self._truth_at[stamp]) * 1e3  # PLANT_TRUTH(k) -> command k
+                self.latencies.append(ms)
+                self.latency_max_ms = max(self.latency_max_ms, ms)
+            if rec.valid:  # COMMAND_VALID 0: the actuator does not use it
+                self.buffer2.receive(stamp, rec.force)
+            else:
+                self.invalid_commands += first
+        self._count("controller_to_actuator", identity, stamp)
+
+    def _count(self, channel: str, identity: Identity | None, stamp: int) -> None:
+        seen = self._delivered[channel] if identity is Identity.RX else self._sent[channel]
+        if stamp not in seen:
+            seen.add(stamp)
+            self._counts[channel]["delivered" if identity is Identity.RX else "sent"] += 1
+            if len(seen) > 2 * STAMP_MEMORY:  # forget the oldest half
+                for s in sorted(seen)[:STAMP_MEMORY]:
+                    seen.discard(s)
+
+    def _on_status(self, rec: NodeStatus, reference: int, at: float) -> list[Publication]:
+        h = self.health[rec.node.name.lower()]
+        h.tick = unwrap_stamp(rec.tick, reference)
+        h.bus_errors, h.e2e_errors = rec.bus_errors, rec.e2e_errors
+        h.deadline_misses, h.heartbeats, h.last_seen = rec.deadline_misses, h.heartbeats + 1, at
+        h.state = STATE_NAMES[rec.state]
+        h.reason = None if rec.reason is FailSafeReason.NONE else rec.reason.name.lower()
+        out: list[Publication] = []
+        if rec.node is NodeId.PLANT and h.tick >= self.n_ticks and not self.done:
+            out += self._close_through(self.n_ticks - 1)  # the plant has finished
+            self.done, self.window = True, None
+            h.state = "done"
+        elif self.done and rec.node is NodeId.PLANT:
+            h.state = "done"
+        return out + self._status(h, at)
+
+    def _on_faults(self, rec: FaultStats) -> None:
+        counters = {"dropped": rec.dropped, "delayed": rec.delayed, "corrupted": rec.corrupted,
+                    "duplicated": rec.duplicated}
+        name = CHANNELS[0] if rec.channel is FaultChannel.SENSOR_TO_CONTROLLER else CHANNELS[1]
+        if self.faults.get(name) != counters:
+            self.faults[name], self._faults_changed = counters, True
+
+    # -- ticks -------------------------------------------------------------------
+    def _close_through(self, last: int) -> list[Publication]:
+        """Complete every open tick up to ``last`` (ticks whose SYNC the log lost too)."""
+        out: list[Publication] = []
+        if self.window is None:
+            return out
+        for k in range(self.window.k, min(last, self.n_ticks - 1) + 1):
+            out.append(self._tick(k, self.window.sync_at if k == self.window.k else None))
+        self.window = None
+        return out
+
+    def _release(self, buffer: PlayoutBuffer, channel: str, k: int) -> tuple[float, int | None,
+                                                                                bool]:
+        """Buffer release at tick k: (value, stamp or None, fresh), counting the holds."""
+        value, stamp = buffer.release(k)
+        fresh = bool(stamp[0] == k - self.m[channel])
+        self._holds[channel] += k >= self.m[channel] and not fresh
+        return float(value[0, 0]), (None if stamp[0] == NO_STAMP else int(stamp[0])), fresh
+
+    def _tick(self, k: int, sync_at: float | None) -> Publication:
+        _, stamp1, fresh1 = self._release(self.buffer1, "sensor_to_controller", k)
+        force, stamp2, fresh2 = self._release(self.buffer2, "controller_to_actuator", k)
+        mode = ActuatorMode.NORMAL
+        gain = 1.0
+        if self.watchdog is not None:
+            gain = float(self.watchdog.step(k, np.array([fresh2]))[0])
+            mode = ActuatorMode(int(self.watchdog.mode[0]))
+        u = gain * force
+        truth = self._truth.pop(k, None)
+        self._truth_at.pop(k - LATENCY_WINDOW, None)
+        for old in [s for s in self._truth if s < k]:
+            del self._truth[old]
+        x: dict[str, float] | None = None
+        y: dict[str, float] | None = None
+        if truth is not None:
+            x = dict(zip(("susp_defl_m", "tyre_defl_m", "sprung_vel_m_s", "unsprung_vel_m_s"),
+                         truth.x, strict=True))
+            yc = self.C @ np.asarray(truth.x) + self.E * u
+            y = {"sma_m_s2": float(yc[0]), "sd_m": float(yc[1]), "td_m": float(yc[2])}
+            self.rms.add(sma=y["sma_m_s2"], sd=y["sd_m"], td=y["td_m"], u=u)
+        self.ticks_total += 1
+        self._last_k = k
+        return Publication("tick", {
+            "k": k, "t_s": k * self.T, "sync_at_s": sync_at, "x": x,
+            "force_N": None if stamp2 is None else force,
+            "road_vel_m_s": None if truth is None else truth.road_velocity,
+            "stamps": {"sensor_to_controller": stamp1, "controller_to_actuator": stamp2},
+            "delivered": {"sensor_to_controller": fresh1, "controller_to_actuator": fresh2},
+            "u_applied_N": u, "actuator_mode": MODE_NAMES[mode], "y": y}, 0)
+
+    # -- periodic and final --------------------------------------------------------
+    def _periodic(self, now: float) -> list[Publication]:
+        out: list[Publication] = []
+        if self.ticks_total and (self._metrics_at is None
+                                 or now - self._metrics_at >= self.metrics_interval_s):
+            out.append(self.metrics(now))
+        for h in self.health.values():
+            if (h.last_seen is not None and h.state not in ("silent", "done")
+                    and now - h.last_seen > SILENT_AFTER_S):
+                h.state = "silent"
+            out += self._status(h, now)
+        if self._faults_changed and (self._faults_at is None
+                                     or now - self._faults_at >= self.status_interval_s):
+            out.append(self._faults_publication(now))
+        return out
+
+    def _status(self, h: _NodeHealth, now: float, *, force: bool = False) -> list[Publication]:
+        """status/<node> on a change of state or reason; else at most once a second."""
+        if h.last_seen is None and not force:
+            return []
+        changed = h.published_as != (h.state, h.reason)
+        if not (force or changed or h.published_at is None
+                or now - h.published_at >= self.status_interval_s):
+            return []
+        h.published_at, h.published_as = now, (h.state, h.reason)
+        return [Publication(f"status/{h.name}", h.payload(now), 1)]
+
+    def _faults_publication(self, now: float) -> Publication:
+        self._faults_at, self._faults_changed = now, False
+        return Publication("faults", {"channels": {c: dict(v) for c, v in self.faults.items()},
+                                      "k": self._last_k}, 1)
+
+    def metrics(self, now: float | None = None) -> Publication:
+        """The running figures now (``metrics``)."""
+        now = self.bus_time if now is None else now
+        k = self._last_k
+        self._metrics_at = now
+        self._rate.append((now, self.ticks_total))
+        while len(self._rate) > 2 and now - self._rate[0][0] > 1.0:
+            self._rate.popleft()
+        (t0, n0), (t1, n1) = self._rate[0], self._rate[-1]
+        passive = None
+        if self._passive is not None and 0 <= k < len(self._passive):
+            p = np.sqrt(self._passive[k] / (k + 1))
+            passive = {"sma_m_s2": float(p[0]), "sd_m": float(p[1]), "td_m": float(p[2])}
+        latency = None
+        if self.realtime and self.latencies:
+            lat = np.asarray(self.latencies)
+            latency = {"p50": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
+                       "max": self.latency_max_ms, "count": len(lat)}
+        return Publication("metrics", {
+            "k": k, "ticks_total": self.ticks_total, "n_ticks": self.n_ticks,
+            "rate_hz": (n1 - n0) / (t1 - t0) if t1 > t0 else 0.0,
+            "rms": {"sma_m_s2": self.rms["sma"], "sd_m": self.rms["sd"], "td_m": self.rms["td"],
+                    "u_N": self.rms["u"]},
+            "passive_rms": passive,
+            "losses": {c: {**self._counts[c], "lost": max(0, self._counts[c]["sent"]
+                                                          - self._counts[c]["delivered"])}
+                       for c in CHANNELS},
+            "holds": dict(self._holds),
+            "invalid_commands": self.invalid_commands,
+            "rejected": dict(sorted(self.rejected.items())),
+            "authenticated_frames": self.authenticated if self.codec.security else None,
+            "latency_ms": latency, "frames": self.frames, "done": self.done}, 0)
+
+    def finish(self) -> list[Publication]:
+        """The end of the frames: the open tick, the last metrics, every node's status."""
+        if self._finished:
+            return []
+        self._finished = True
+        out = self._close_through(self.n_ticks - 1) if self.window is not None else []
+        out.append(self.metrics())
+        for h in self.health.values():
+            if self.done and h.last_seen is not None:
+                h.state = "done"
+            out += self._status(h, self.bus_time, force=h.last_seen is not None)
+        if self.faults:
+            out.append(self._faults_publication(self.bus_time))
+        return out
+
+
+# -- MQTT ----------------------------------------------------------------------------
+def parse_broker(text: str) -> tuple[str, int]:
+    """``HOST[:PORT]`` (PORT default 1883; ``[v6]:PORT`` too) -> (host, port)."""
+    host, _, port = text.rpartition(":") if text.count(":") == 1 or text.startswith("[") else (
+        text, "", "")
+    host = host.strip("[]") or "localhost"
+    if not port:
+        return host, 1883
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise NetsuspError(f"--mqtt {text!r}: the port must be a number in 1..65535")
+    return host, int(port)
+
+
+class MqttPublisher:
+    """Publish what it is offered to one broker, never holding up the offerer.
+
+    :meth:`offer` (from any thread) puts a publication into a bounded queue, or counts it
+    dropped when the queue is full.  :meth:`run` connects, publishes in order, and on any
+    broker error counts the in-flight and queued publications dropped (stale for a live
+    view), waits (``backoff_s``, doubling up to ``backoff_max_s``) and reconnects.  Every
+    second it publishes its own counters on ``telemetry``.
+    """
+
+    def __init__(self, host: str, port: int, prefix: str, *, queue_size: int = 10000,
+                 timeout_s: float = 2.0, backoff_s: float = 0.1,
+                 backoff_max_s: float = 5.0) -> None:
+        self.host, self.port, self.prefix = host, port, prefix.rstrip("/") + "/"
+        self.timeout_s, self.backoff_s, self.backoff_max_s = timeout_s, backoff_s, backoff_max_s
+        self.queue_size = queue_size
+        self.counters: dict[str, Any] = {"published": 0, "dropped": 0, "reconnects": 0,
+                                         "connected": False, "connects": 0,
+                                         "queue_size": queue_size, "queue_high_water": 0}
+        self._queue: asyncio.Queue[Publication] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._closing = False
+        self._telemetry_at = 0.0
+
+    def offer(self, pubs: Iterable[Publication]) -> None:
+        """Queue ``pubs`` from any thread (dropped and counted when the queue is full)."""
+        pubs = list(pubs)
+        if pubs and self._loop is not None:
+            self._loop.call_soon_threadsafe(self._put, pubs)
+
+    def _put(self, pubs: list[Publication]) -> None:
+        assert self._queue is not None
+        for pub in pubs:
+            try:
+                self._queue.put_nowait(pub)
+            except asyncio.QueueFull:
+                self.counters["dropped"] += 1
+        self.counters["queue_high_water"] = max(self.counters["queue_high_water"],
+                                                self._queue.qsize())
+
+    def snapshot(self) -> dict[str, Any]:
+        return dict(self.counters)
+
+    def _drop_queued(self) -> None:
+        assert self._queue is not None
+        while not self._queue.empty():
+            self._queue.get_nowait()
+            self.counters["dropped"] += 1
+
+    async def run(self, started: asyncio.Event | None = None) -> None:
+        """Publish until :meth:`close` and the queue is empty (or cancelled)."""
+        import aiomqtt
+
+        self._loop, self._queue = asyncio.get_running_loop(), asyncio.Queue(self.queue_size)
+        if started is not None:
+            started.set()
+        delay, attempts = self.backoff_s, 0
+        while True:
+            if attempts:
+                self.counters["reconnects"] += 1
+            attempts += 1
+            pending: Publication | None = None
+            try:
+                async with aiomqtt.Client(self.host, self.port, timeout=self.timeout_s) as client:
+                    self.counters["connected"], self.counters["connects"] = True, (
+                        self.counters["connects"] + 1)
+                    delay = self.backoff_s
+                    while True:
+                        now = self._loop.time()
+                        if now - self._telemetry_at >= 1.0:
+                            self._telemetry_at = now
+                            pending = Publication("telemetry", self.snapshot(), 1)
+                            await self._publish(client, pending)
+                        if self._queue.empty() and self._closing:
+                            return
+                        try:
+                            pending = await asyncio.wait_for(self._queue.get(), 0.2)
+                        except TimeoutError:
+                            pending = None
+                            continue
+                        await self._publish(client, pending)
+                        pending = None
+            except aiomqtt.MqttError as exc:
+                log.warning("MQTT broker %s:%d: %s (reconnecting in %.1f s)", self.host,
+                            self.port, exc, delay)
+            self.counters["connected"] = False
+            self.counters["dropped"] += pending is not None and pending.topic != "telemetry"
+            self._drop_queued()
+            if self._closing:
+                return
+            await asyncio.sleep(delay)
+            delay = min(2 * delay, self.backoff_max_s)
+
+    async def _publish(self, client: Any, pub: Publication) -> None:
+        await client.publish(self.prefix + pub.topic, json.dumps(pub.payload), qos=pub.qos,
+                             retain=pub.retain, timeout=self.timeout_s)
+        if pub.topic != "telemetry":
+            self.counters["published"] += 1
+
+    def close(self) -> None:
+        """Finish: publish what is queued (while connected), then return from :meth:`run`."""
+        self._closing = True
+
+
+# -- the process ---------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    from .cli import add_node_arguments
+
+    ap = OneLineParser(prog="netsusp-telemetry", description=__doc__.splitlines()[0])
+    add_node_arguments(ap, run_dir=False)
+    ap.add_argument("--follow", metavar="PATH", help="read a growing candump -L log (the "
+                    "run's bus.log) instead of a bus")
+    ap.add_argument("--once", action="store_true", help="with --follow: stop at the end of "
+                    "the file (a finished run) instead of waiting for more")
+    ap.add_argument("--mqtt", metavar="HOST[:PORT]", default="localhost:1883",
+                    help="the MQTT broker (default localhost:1883)")
+    ap.add_argument("--run-name", help="the <run> of the topics (default: the run folder's "
+                    "name, else the scenario's)")
+    ap.add_argument("--run-dir", help="the run folder: telemetry.json is written there, and "
+                    "its metrics.json published as the summary at the end")
+    ap.add_argument("--keys", metavar="FILE", help="the run's SecOC key file (CAN FD): verify "
+                    "MACs as the receivers do; read when the first frame arrives")
+    ap.add_argument("--queue-size", type=int, default=10000, help="publications held while "
+                    "the broker is slow; beyond them they are dropped and counted")
+    ap.add_argument("--no-passive", action="store_true", help="skip the passive suspension's "
+                    "reference (its computation costs a run of the simulator)")
+    return ap
+
+
+def _summary(run_dir: Path | None, counters: dict[str, Any]) -> Publication:
+    """``summary``: the run's metrics.json with the telemetry's counters, retained."""
+    payload: dict[str, Any] = {}
+    if run_dir is not None and (run_dir / "metrics.json").exists():
+        try:
+            payload = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            payload = {"error": f"metrics.json: {exc}"}
+    else:
+        payload = {"error": "no metrics.json (the run wrote no report)"}
+    return Publication("summary", {**payload, "telemetry": counters}, 1, retain=True)
+
+
+def _read_frames(bus: can.BusABC, make_state: Callable[[], TelemetryState],
+                 offer: Callable[[Iterable[Publication]], None], stop: threading.Event,
+                 *, follow: bool, once: bool) -> TelemetryState | None:
+    """The reader thread: frames -> aggregator -> the publisher's queue.  A followed log is
+    read to its end after ``stop`` (the launcher stops it when the run has finished)."""
+    from .follow import FollowLogBus
+
+    state: TelemetryState | None = None
+    while True:
+        msg = bus.recv(0.1)
+        if msg is None:
+            at_end = not follow or (isinstance(bus, FollowLogBus) and bus.at_end)
+            if (stop.is_set() or once) and at_end:
+                break
+            continue
+        if stop.is_set() and not follow:
+            break
+        if state is None:
+            state = make_state()  # after the first frame: the run's keys exist by then
+        offer(state.on_frame(msg))
+    if state is not None:
+        offer(state.finish())
+    return state
+
+
+async def _serve(args: argparse.Namespace, scenario: Scenario, bus: can.BusABC,
+                 run_dir: Path | None, run_name: str) -> int:
+    host, port = parse_broker(args.mqtt)
+    publisher = MqttPublisher(host, port, f"{TOPIC_ROOT}/{run_name}", queue_size=args.queue_size)
+    started = asyncio.Event()
+    task = asyncio.create_task(publisher.run(started))
+    await started.wait()
+    stop = threading.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+
+    def make_state() -> TelemetryState:
+        return TelemetryState(scenario, keys=args.keys, passive=not args.no_passive)
+
+    state = await asyncio.to_thread(_read_frames, bus, make_state, publisher.offer, stop,
+                                    follow=bool(args.follow), once=args.once)
+    await asyncio.sleep(0)  # let the reader's last call_soon_threadsafe land
+    publisher.offer([_summary(run_dir, publisher.snapshot())])
+    await asyncio.sleep(0)
+    publisher.close()
+    try:
+        await asyncio.wait_for(task, 10.0)  # a broker that is away costs at most this
+    except TimeoutError:
+        log.warning("MQTT broker %s:%d: gave up on what was still queued", host, port)
+        publisher.counters["dropped"] += publisher._queue.qsize() if publisher._queue else 0
+    counters = {**publisher.snapshot(), "broker": f"{host}:{port}",
+                "topic_prefix": publisher.prefix,
+                "frames": state.frames if state else 0, "ticks": state.ticks_total if state else 0}
+    if run_dir is not None:
+        write_json(run_dir / "telemetry.json", counters)
+    log.info("telemetry: %s", counters)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``netsusp-telemetry``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s telemetry  %(levelname)s %(message)s")
+    logging.getLogger("can").setLevel(logging.ERROR)
+    from .cli import open_bus
+    from .follow import FollowLogBus
+    from .supervise import die_with_parent
+
+    try:
+        parse_broker(args.mqtt)
+        scenario = load_scenario(args.scenario)
+    except NetsuspError as exc:
+        print(f"netsusp-telemetry: error: {exc}", file=sys.stderr)
+        return 2
+    run_dir = Path(args.run_dir) if args.run_dir else None
+    name = args.run_name or (run_dir.name if run_dir else None) or (
+        Path(args.follow).resolve().parent.name if args.follow else scenario.name)
+    die_with_parent()  # SIGTERM when the launcher dies, even by SIGKILL
+    try:
+        os.nice(10)  # the nodes come first on a shared machine
+    except OSError:
+        pass
+    try:
+        bus = (FollowLogBus(args.follow) if args.follow
+               else open_bus(args, fd=scenario.frame_format is FrameFormat.FD))
+    except BusError as exc:
+        print(f"netsusp-telemetry: error: {exc}", file=sys.stderr)
+        return 3
+    try:
+        return asyncio.run(_serve(args, scenario, bus, run_dir, name))
+    finally:
+        bus.shutdown()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

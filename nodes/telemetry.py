@@ -243,7 +243,8 @@ class TelemetryState:
             out += self._on_status(rec, reference, stamp)
         elif isinstance(rec, FaultStats):
             self._on_faults(rec)
-        out += self._periodic(stamp)
+        if isinstance(rec, SyncRecord | NodeStatus):  # once a tick, and with the heartbeats
+            out += self._periodic(stamp)
         return out
 
     def _on_sync(self, tick: int, at: float) -> list[Publication]:
@@ -491,7 +492,8 @@ class MqttPublisher:
                                          "queue_size": queue_size, "queue_high_water": 0}
         self._queue: asyncio.Queue[Publication] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._closing = False
+        self._closing = self._last_try = False
+        self._wake: asyncio.Event | None = None
         self._telemetry_at = 0.0
 
     def offer(self, pubs: Iterable[Publication]) -> None:
@@ -524,6 +526,7 @@ class MqttPublisher:
         import aiomqtt
 
         self._loop, self._queue = asyncio.get_running_loop(), asyncio.Queue(self.queue_size)
+        self._wake = asyncio.Event()
         if started is not None:
             started.set()
         delay, attempts = self.backoff_s, 0
@@ -558,9 +561,14 @@ class MqttPublisher:
             self.counters["connected"] = False
             self.counters["dropped"] += pending is not None and pending.topic != "telemetry"
             self._drop_queued()
-            if self._closing:
+            if self._closing and self._last_try:
                 return
-            await asyncio.sleep(delay)
+            self._last_try = self._closing  # closing: one more try at once (the summary)
+            if not self._closing:
+                try:  # the backoff, cut short by close()
+                    await asyncio.wait_for(self._wake.wait(), delay)
+                except TimeoutError:
+                    pass
             delay = min(2 * delay, self.backoff_max_s)
 
     async def _publish(self, client: Any, pub: Publication) -> None:
@@ -570,8 +578,11 @@ class MqttPublisher:
             self.counters["published"] += 1
 
     def close(self) -> None:
-        """Finish: publish what is queued (while connected), then return from :meth:`run`."""
+        """Finish: publish what is queued (while connected; if not, one more try to connect
+        at once), then return from :meth:`run`.  Call it in :meth:`run`'s event loop."""
         self._closing = True
+        if self._wake is not None:
+            self._wake.set()
 
 
 # -- the process ---------------------------------------------------------------------
@@ -672,6 +683,18 @@ async def _serve(args: argparse.Namespace, scenario: Scenario, bus: can.BusABC,
     return 0
 
 
+def _yield_to_the_nodes() -> None:
+    """Run only when a CPU is otherwise idle (SCHED_IDLE; else nice 19): on a busy machine
+    the telemetry falls behind -- it follows a file, so it catches up -- never the nodes."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        try:
+            os.nice(19)
+        except OSError:
+            log.info("could not lower this process's priority")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``netsusp-telemetry``."""
     parser = build_parser()
@@ -693,10 +716,7 @@ def main(argv: list[str] | None = None) -> int:
     name = args.run_name or (run_dir.name if run_dir else None) or (
         Path(args.follow).resolve().parent.name if args.follow else scenario.name)
     die_with_parent()  # SIGTERM when the launcher dies, even by SIGKILL
-    try:
-        os.nice(10)  # the nodes come first on a shared machine
-    except OSError:
-        pass
+    _yield_to_the_nodes()
     try:
         bus = (FollowLogBus(args.follow) if args.follow
                else open_bus(args, fd=scenario.frame_format is FrameFormat.FD))

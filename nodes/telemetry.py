@@ -29,12 +29,13 @@ import asyncio
 import collections
 import json
 import logging
+import math
 import os
 import signal
 import sys
 import threading
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -135,10 +136,12 @@ class _NodeHealth:
 
 @dataclass
 class _Window:
-    """Tick k's window: the frames between SYNC(k) and SYNC(k+1)."""
+    """Tick k's window: the frames between SYNC(k) and SYNC(k+1); the buffers' releases at
+    k, per channel: (value, stamp or None, fresh), once made."""
 
     k: int
     sync_at: float
+    released: dict[str, tuple[float, int | None, bool]] = field(default_factory=dict)
 
 
 class TelemetryState:
@@ -233,6 +236,10 @@ class TelemetryState:
             return out
         self.authenticated += bool(result.authenticated)
         rec = result.record
+        window = self.window
+        if (self.realtime and window is not None and CHANNELS[0] not in window.released
+                and stamp >= window.sync_at + self.T / 2):  # the controller's gate passed
+            self._release_into(window, CHANNELS[0])
         if isinstance(rec, SyncRecord):
             out += self._on_sync(rec.tick, stamp)
         elif isinstance(rec, SamplePart | PlantTruth | SensorSample):
@@ -255,6 +262,8 @@ class TelemetryState:
             out += self._close_through(tick - 1)
         if not self.done:
             self.window = _Window(tick, at)
+            if self.realtime:  # the plant releases buffer 2 at its tick, as it sends SYNC(k)
+                self._release_into(self.window, CHANNELS[1])
         return out
 
     def _on_sample_part(self, rec: SamplePart | PlantTruth | SensorSample,
@@ -334,9 +343,14 @@ class TelemetryState:
         if self.window is None:
             return out
         for k in range(self.window.k, min(last, self.n_ticks - 1) + 1):
-            out.append(self._tick(k, self.window.sync_at if k == self.window.k else None))
+            window = self.window if k == self.window.k else _Window(k, math.nan)
+            out.append(self._tick(window))
         self.window = None
         return out
+
+    def _release_into(self, window: _Window, channel: str) -> None:
+        buffer = self.buffer1 if channel == CHANNELS[0] else self.buffer2
+        window.released[channel] = self._release(buffer, channel, window.k)
 
     def _release(self, buffer: PlayoutBuffer, channel: str, k: int) -> tuple[float, int | None,
                                                                                 bool]:
@@ -346,9 +360,14 @@ class TelemetryState:
         self._holds[channel] += k >= self.m[channel] and not fresh
         return float(value[0, 0]), (None if stamp[0] == NO_STAMP else int(stamp[0])), fresh
 
-    def _tick(self, k: int, sync_at: float | None) -> Publication:
-        _, stamp1, fresh1 = self._release(self.buffer1, "sensor_to_controller", k)
-        force, stamp2, fresh2 = self._release(self.buffer2, "controller_to_actuator", k)
+    def _tick(self, window: _Window) -> Publication:
+        """Tick k complete: release what is not released yet (lockstep: all of it)."""
+        k = window.k
+        for channel in CHANNELS:
+            if channel not in window.released:
+                self._release_into(window, channel)
+        _, stamp1, fresh1 = window.released[CHANNELS[0]]
+        force, stamp2, fresh2 = window.released[CHANNELS[1]]
         mode = ActuatorMode.NORMAL
         gain = 1.0
         if self.watchdog is not None:
@@ -370,7 +389,8 @@ class TelemetryState:
         self.ticks_total += 1
         self._last_k = k
         return Publication("tick", {
-            "k": k, "t_s": k * self.T, "sync_at_s": sync_at, "x": x,
+            "k": k, "t_s": k * self.T,
+            "sync_at_s": None if math.isnan(window.sync_at) else window.sync_at, "x": x,
             "force_N": None if stamp2 is None else force,
             "road_vel_m_s": None if truth is None else truth.road_velocity,
             "stamps": {"sensor_to_controller": stamp1, "controller_to_actuator": stamp2},
@@ -555,7 +575,7 @@ class MqttPublisher:
                             continue
                         await self._publish(client, pending)
                         pending = None
-            except aiomqtt.MqttError as exc:
+            except (aiomqtt.MqttError, OSError) as exc:  # refused, reset, timed out
                 log.warning("MQTT broker %s:%d: %s (reconnecting in %.1f s)", self.host,
                             self.port, exc, delay)
             self.counters["connected"] = False

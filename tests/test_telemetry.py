@@ -293,6 +293,31 @@ def test_the_aggregator_gives_every_tick_as_bus_log_and_the_plant_say(kind: str)
     assert run["plant"]["failsafe_episodes"] > 0  # seen in the ticks' actuator_mode above
 
 
+def test_a_realtime_run_replayed_at_the_nodes_gates() -> None:
+    """Realtime: buffer 2 released at SYNC(k), buffer 1 at SYNC(k) + T/2 (recorded
+    stamps, so near-ties can fall either side): close to what the nodes did, not equal."""
+    scenario, folder = load_scenario(ROOT / "scenarios" / "realtime_10ms.toml"), DATA / "realtime"
+    pubs = _feed(scenario, _frames(folder / "bus.log"))
+    ticks = [p.payload for p in pubs if p.topic == "tick"]
+    assert [t["k"] for t in ticks] == list(range(scenario.n_ticks))
+    plant = _timeseries(folder / "timeseries.csv")
+    fresh = [t["delivered"]["controller_to_actuator"] for t in ticks]
+    assert np.mean(np.array(fresh) == plant["ca_fresh"].astype(bool)) >= 0.95
+    run = json.loads((folder / "metrics.json").read_text())
+    final = [p.payload for p in pubs if p.topic == "metrics"][-1]
+    assert final["rms"]["u_N"] == pytest.approx(run["bus"]["u_rms"], rel=0.02)
+    # the holds, within a few near-ties of the nodes' (released at the window's end
+    # instead, as in lockstep: 16 and 13 against 24 and 40)
+    assert abs(final["holds"]["sensor_to_controller"] - run["controller_node"]["buffer1"][
+        "holds"]) <= 5
+    assert abs(final["holds"]["controller_to_actuator"] - run["plant"]["buffer2"]["holds"]) <= 5
+    # PLANT_TRUTH(k) -> ACTUATOR_CMD_RX(k) from the recorder's stamps against the plant's
+    # own measurement (its receive stamps): the same latency, two clocks' views of it
+    latency, own = final["latency_ms"], run["plant"]["truth_to_command_ms"]
+    assert latency["count"] >= 0.95 * own["count"]
+    assert latency["p50"] == pytest.approx(own["median"], rel=0.2)
+
+
 def test_a_frame_with_a_bad_mac_is_counted_and_never_shown() -> None:
     """A command with a correct E2E header but no valid MAC (encoded without the keys):
     with the run's keys it is BAD_MAC, the ticks are those of the genuine frames."""

@@ -228,7 +228,11 @@ class TelemetryState:
         self.frames += 1
         stamp = float(msg.timestamp or self.bus_time)
         self.bus_time = max(self.bus_time, stamp)
-        reference = self.window.k if self.window is not None else 0
+        window = self.window
+        if (self.realtime and window is not None and CHANNELS[0] not in window.released
+                and stamp >= window.sync_at + self.T / 2):  # the controller's gate passed
+            self._release_into(window, CHANNELS[0])
+        reference = window.k if window is not None else 0
         result = self.codec.decode(msg, check=False, reference_tick=reference)
         if not result.ok:
             assert result.reason is not None
@@ -236,10 +240,6 @@ class TelemetryState:
             return out
         self.authenticated += bool(result.authenticated)
         rec = result.record
-        window = self.window
-        if (self.realtime and window is not None and CHANNELS[0] not in window.released
-                and stamp >= window.sync_at + self.T / 2):  # the controller's gate passed
-            self._release_into(window, CHANNELS[0])
         if isinstance(rec, SyncRecord):
             out += self._on_sync(rec.tick, stamp)
         elif isinstance(rec, SamplePart | PlantTruth | SensorSample):

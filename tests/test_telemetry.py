@@ -415,6 +415,33 @@ def test_the_publisher_drops_and_counts_while_the_broker_is_down_then_reconnects
     assert r["end"]["published"] == 1
 
 
+def test_a_broker_that_never_answers_costs_drops_and_reconnects_only() -> None:
+    """A listener that accepts and then says nothing (a hung broker): CONNECT times out,
+    what is offered is dropped and counted, and the offerer is never held up."""
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(16)
+        port = server.getsockname()[1]
+
+        async def scenario() -> tuple[dict[str, Any], int]:
+            pub = MqttPublisher("127.0.0.1", port, "netsusp/t", timeout_s=0.3, backoff_s=0.05,
+                                backoff_max_s=0.1, queue_size=4)
+            task = asyncio.create_task(pub.run())
+            await asyncio.sleep(0.1)
+            pub.offer([Publication("tick", {"k": i}, 0) for i in range(10)])
+            queued = pub._queue.qsize() if pub._queue else -1  # offer() only schedules
+            await asyncio.sleep(1.5)
+            pub.close()
+            await asyncio.wait_for(task, 10)
+            return pub.snapshot(), queued
+
+        counters, queued = asyncio.run(scenario())
+    assert queued == 0  # nothing was put (or waited for) in the offerer's call
+    assert counters["published"] == 0 and counters["dropped"] == 10
+    assert counters["reconnects"] >= 1 and counters["connects"] == 0
+    assert not counters["connected"] and counters["queue_high_water"] <= 4
+
+
 # -- end to end: a real run with --mqtt ------------------------------------------------------
 def _udp_tier_or_skip() -> None:
     p = subprocess.run([sys.executable, "-c", "from netsusp_nodes import netns; netns.enter()"],

@@ -484,6 +484,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     require_channel(parser, args, "gateway")
+    if args.mqtt:
+        from .telemetry import parse_broker
+
+        try:
+            parse_broker(args.mqtt)
+        except NetsuspError as exc:
+            parser.error(str(exc))
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)  # backends warn at import time
     try:

@@ -350,6 +350,16 @@ def test_parse_broker() -> None:
             parse_broker(bad)
 
 
+def test_a_bad_broker_option_is_refused_before_anything_starts() -> None:
+    for tool, extra in (("netsusp_nodes.launch", []),
+                        ("netsusp_nodes.telemetry", ["--follow", "/dev/null"])):
+        p = subprocess.run([sys.executable, "-m", tool, "--scenario", str(RECORDED["classic"]),
+                            "--mqtt", "host:0", *extra],
+                           capture_output=True, text=True, cwd=ROOT, timeout=120)
+        assert p.returncode == 2 and p.stdout == "", (tool, p.stdout, p.stderr)
+        assert len(p.stderr.strip().splitlines()) == 1 and "--mqtt 'host:0'" in p.stderr
+
+
 def test_follow_log_bus_reads_a_growing_log_with_partial_lines(tmp_path: Path) -> None:
     src = (DATA / "classic" / "bus.log").read_text().splitlines(keepends=True)[:50]
     path = tmp_path / "bus.log"

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import importlib
 import json
 import logging
 import math
@@ -520,16 +519,11 @@ def _apply_all(dash: Dashboard, publications: Sequence[Sequence[Any]]) -> None:
 
 def _direct(args: argparse.Namespace) -> tuple[can.BusABC, Callable[[], Any], str]:
     """The bus (a followed bus.log or python-can's options) and the aggregator's factory."""
-    try:  # the telemetry node's modules (its branch): the aggregator and the log follower
-        FollowLogBus = importlib.import_module("netsusp_nodes.follow").FollowLogBus
-        TelemetryState = importlib.import_module("netsusp_nodes.telemetry").TelemetryState
-    except (ImportError, AttributeError) as exc:
-        raise _Unavailable(f"--follow and the bus options need netsusp_nodes.telemetry and "
-                           f"netsusp_nodes.follow (the telemetry node), not installed here: "
-                           f"{exc}") from None
     from netsusp_core.scenario import FrameFormat, load_scenario
 
     from .cli import open_bus
+    from .follow import FollowLogBus
+    from .telemetry import TelemetryState
 
     if not args.scenario:
         raise NetsuspError("--follow and the bus options need --scenario (the run's scenario "
@@ -537,7 +531,8 @@ def _direct(args: argparse.Namespace) -> tuple[can.BusABC, Callable[[], Any], st
     scenario = load_scenario(args.scenario)
     keys = args.keys
     if args.follow:
-        bus: can.BusABC = FollowLogBus(args.follow)
+        ended = Path(args.follow).parent / "launch.json"  # the launcher's last file
+        bus: can.BusABC = FollowLogBus(args.follow, done=ended.exists)
         if keys is None and (Path(args.follow).parent / "run.keys.json").exists():
             keys = str(Path(args.follow).parent / "run.keys.json")
         name = Path(args.follow).resolve().parent.name

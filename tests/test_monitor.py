@@ -207,15 +207,19 @@ def test_bad_input_is_one_line_and_exit_2() -> None:
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--mqtt" in r.stderr, r.stderr
 
 
-def test_the_direct_mode_says_what_it_needs() -> None:
-    import importlib.util
-
-    if importlib.util.find_spec("netsusp_nodes.telemetry") is not None:
-        pytest.skip("the telemetry node is installed: the direct mode is tested with it")
-    r = _netsusp("monitor", "--follow", "results/x/bus.log", "--scenario",
-                 "scenarios/table2_a.toml")
-    assert r.returncode == 1 and r.stderr.count("\n") == 1, r.stderr
-    assert "netsusp_nodes.telemetry" in r.stderr
+def test_the_direct_mode_follows_a_bus_log_with_the_telemetry_aggregator() -> None:
+    """No broker: the monitor runs the telemetry node's aggregator on a recorded run's
+    bus.log (a real udp-tier run); its running RMS, computed from the frames, equals at
+    the end the plant's own metrics.json."""
+    data = ROOT / "tests" / "data" / "telemetry" / "classic"
+    r = _netsusp("monitor", "--follow", str(data / "bus.log"), "--scenario",
+                 "tests/data/scenarios_valid/virtual_faults.toml", "--once")
+    assert r.returncode == 0, r.stderr
+    bus = json.loads((data / "metrics.json").read_text())["bus"]
+    sma_line = next(line for line in r.stdout.splitlines() if line.startswith("SMA"))
+    sd_line = next(line for line in r.stdout.splitlines() if line.startswith("SD"))
+    assert f"{bus['sma']:.4f}" in sma_line and f"{bus['sd']:.5f}" in sd_line
+    assert "ticks 120/120" in r.stdout
 
 
 # -- live, in tmux, against mosquitto ---------------------------------------------------------

@@ -168,8 +168,13 @@ def _second_moment_radius(mats: list[FloatArray], probs: list[float], tol: float
 
     op = scipy.sparse.linalg.LinearOperator((n * n, n * n), matvec=apply, dtype=np.float64)
     try:
+        # Several eigenvalues and a wide Krylov space: with k = 1 ARPACK settled on one of
+        # a cluster of nearly equal moduli (0.915 for 0.944: the naive LQR at (0.3 s,
+        # 0.8 s, 0.4, 0.6) of Tables 3-4, against dense eigenvalues of the n^2 operator).
+        k = min(6, n * n - 2)
         vals = scipy.sparse.linalg.eigs(
-            op, k=1, which="LM", tol=tol, maxiter=20000, v0=np.eye(n).ravel()
+            op, k=k, which="LM", tol=tol, maxiter=20000, v0=np.eye(n).ravel(),
+            ncv=min(max(40, 2 * k + 1), n * n - 1),
         )[0]
         return float(np.max(np.abs(vals)))
     except scipy.sparse.linalg.ArpackNoConvergence:

@@ -329,8 +329,13 @@ def test_mean_square_radius_in_a_cluster_of_eigenvalues(system_3_8) -> None:
     """(0.3 s, 0.8 s, 0.4, 0.6), naive LQR: moduli 0.9439, 0.9206, 0.9163 (dense)."""
     law = design(system_3_8, "lqr").law
     spec = LoopSpec(system_3_8, ChannelModel(3, 0.4), ChannelModel(8, 0.6), 200)
-    assert expected_cost(spec, law).rho_ms == pytest.approx(
-        _dense_radius(system_3_8, law, spec), rel=1e-7)
+    dense = _dense_radius(system_3_8, law, spec)
+    assert expected_cost(spec, law).rho_ms == pytest.approx(dense, rel=1e-7)
+    # and the tables' own radius (stability_report), which once settled on 0.915
+    from netsusp_core.stability import stability_report
+
+    assert stability_report(system_3_8, law, 0.4, 0.6).rho_mean_square == pytest.approx(
+        dense, rel=1e-7)
 
 
 def test_tables_analytic_cli_prints_every_row(tmp_path, capsys) -> None:

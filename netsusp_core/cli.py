@@ -1,4 +1,4 @@
-"""``netsusp`` command line: tables, simulate, design, keygen.
+"""``netsusp`` command line: tables, simulate, design, keygen, sweep.
 
 With :mod:`netsusp_core.plots` and :mod:`netsusp_core.files` this is the I/O shell of
 netsusp_core: it prints, writes files and shows progress; everything it computes
@@ -352,6 +352,12 @@ def build_parser() -> argparse.ArgumentParser:
     # Its options live with it (main hands them over unparsed): netsusp_nodes.monitor.
     sub.add_parser("monitor", help="live terminal dashboard of a run: MQTT telemetry or the "
                    "bus (docs/monitor.md; netsusp monitor --help)", add_help=False)
+    from netsusp_core.sweep_runner import add_sweep_arguments, sweep_command
+
+    w = sub.add_parser("sweep", help="E[J], rho_ms and RMS over a design grid; heatmaps "
+                       "(docs/sweep.md)")
+    add_sweep_arguments(w)
+    w.set_defaults(func=lambda a: sweep_command(a, ProgressBar(), sys.stdout))
     return parser
 
 

@@ -1,0 +1,469 @@
+"""The shell of ``netsusp sweep``: run the points, write the table, draw the heatmaps.
+
+The points and their evaluation are pure (:mod:`netsusp_core.sweep`); here they run
+either one after the other in this process (:func:`run_serial`) or as one task per
+point on dask.distributed (:func:`run_dask`: a two-worker LocalCluster of processes by
+default, or an existing scheduler).  Each point's seeds are a function of the point,
+so both runners return the same rows, bit for bit, in grid order.  dask is imported
+only inside :func:`run_dask`.
+
+Outputs (``--out DIR``): the table (CSV with every float in ``repr`` form, so that
+reading it back gives the same bits; Parquet when the name ends ``.parquet``, which
+needs pyarrow), and PNG heatmaps of a metric over two axes, one panel per controller
+and one figure per combination of the other varied axes; cells whose expected cost is
+unbounded (rho_ms >= 1, or a seed diverged) are hatched, labelled "unbounded" and
+fenced off by a black line, the mean-square stability boundary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import re
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from netsusp_core.errors import NetsuspError, ParameterError, ScenarioError
+from netsusp_core.sweep import (
+    AXES,
+    COLUMNS,
+    SweepGrid,
+    SweepPoint,
+    SweepRow,
+    SweepSettings,
+    columns_to_rows,
+    evaluate_point,
+    grid_from_mapping,
+    resolve_evaluator,
+    rows_to_columns,
+)
+
+__all__ = [
+    "SweepJob",
+    "add_sweep_arguments",
+    "draw_heatmaps",
+    "job_from_args",
+    "read_table",
+    "run_dask",
+    "run_serial",
+    "sweep_command",
+    "write_table",
+]
+
+#: progress(done, total, label), as the CLI's ProgressBar takes it.
+Progress = Callable[[int, int, str], None]
+#: Metrics a heatmap can show: column -> axis label.
+METRICS = {"j": "E[J]", "rho_ms": "rho_ms (mean-square spectral radius)",
+           "sma_rms": "RMS SMA [m/s^2]", "sd_rms": "RMS SD [m]", "td_rms": "RMS TD [m]",
+           "u_rms": "RMS u [N]", "pds": "PDS per run"}
+
+
+def _label(point: SweepPoint) -> str:
+    return (f"m={point.m_sc}/{point.m_ca} d={point.delivery_sc:g}/{point.delivery_ca:g} "
+            f"{point.road} {point.controller}")
+
+
+def run_serial(points: Sequence[SweepPoint], settings: SweepSettings, evaluator: str,
+               progress: Progress | None = None) -> list[SweepRow]:
+    """Evaluate every point in this process, in order."""
+    rows = []
+    for i, point in enumerate(points):
+        rows.append(evaluate_point(point, settings, evaluator))
+        if progress:
+            progress(i + 1, len(points), _label(point))
+    return rows
+
+
+def run_dask(points: Sequence[SweepPoint], settings: SweepSettings, evaluator: str, *,
+             scheduler: str | None = None, n_workers: int = 2,
+             progress: Progress | None = None) -> list[SweepRow]:
+    """Evaluate the points as dask.distributed tasks; rows in grid order.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of a running scheduler (``tcp://HOST:8786``); None starts a LocalCluster
+        of ``n_workers`` single-threaded worker processes without a dashboard, closed
+        when done.
+    """
+    import distributed
+
+    dist: Any = distributed  # only partly typed: its calls are untyped for mypy --strict
+    cluster: Any = None
+    client: Any = None
+    try:
+        if scheduler is None:
+            cluster = dist.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = dist.Client(cluster)
+        else:
+            client = dist.Client(scheduler, timeout="10s")
+        futures = client.map(evaluate_point, list(points), settings=settings,
+                             evaluator=evaluator, key="sweep-point", pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        rows: list[SweepRow | None] = [None] * len(futures)
+        for done, fut in enumerate(dist.as_completed(futures), start=1):
+            i = index[fut.key]
+            rows[i] = fut.result()
+            if progress:
+                progress(done, len(futures), _label(points[i]))
+        return [r for r in rows if r is not None]
+    except OSError as exc:  # no scheduler at the address (distributed raises OSError)
+        raise NetsuspError(f"--scheduler {scheduler}: cannot connect ({exc})") from exc
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _format_cell(value: Any) -> str:
+    # repr of a float round-trips exactly (inf and nan included: float() reads them back)
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def write_table(path: Path, rows: Sequence[SweepRow]) -> Path:
+    """The table as CSV, or Parquet when ``path`` ends ``.parquet`` (needs pyarrow)."""
+    columns = rows_to_columns(rows)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".parquet":
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise NetsuspError(f"--table {path}: Parquet needs pyarrow (pip install "
+                               "'netsusp[parquet]'); or name a .csv file") from None
+        pq.write_table(pa.Table.from_pydict(columns), str(path))
+        return path
+    if path.suffix != ".csv":
+        raise ParameterError(f"--table must end .csv or .parquet, got {str(path)!r}")
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(COLUMNS))
+        for i in range(len(rows)):
+            w.writerow([_format_cell(columns[c][i]) for c in COLUMNS])
+    return path
+
+
+def read_table(path: Path) -> list[SweepRow]:
+    """Rows from a table :func:`write_table` wrote (CSV or Parquet)."""
+    if path.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        return columns_to_rows(pq.read_table(str(path)).to_pydict())
+    with path.open(newline="", encoding="utf-8") as fh:
+        records = list(csv.DictReader(fh))
+    return columns_to_rows({c: [r[c] for r in records] for c in (records[0] if records else {})})
+
+
+def _unbounded(row: SweepRow) -> bool:
+    r = row.result
+    return not r.error and (not r.bounded or (not math.isnan(r.rho_ms) and r.rho_ms >= 1.0))
+
+
+def _draw_boundary(ax: Any, mask: Any) -> None:
+    """Black segments on every cell edge between a bounded and an unbounded cell."""
+    ny, nx = mask.shape
+    for iy in range(ny):
+        for ix in range(nx):
+            if ix + 1 < nx and mask[iy, ix] != mask[iy, ix + 1]:
+                ax.plot([ix + 0.5, ix + 0.5], [iy - 0.5, iy + 0.5], color="k", lw=2.0)
+            if iy + 1 < ny and mask[iy, ix] != mask[iy + 1, ix]:
+                ax.plot([ix - 0.5, ix + 0.5], [iy + 0.5, iy + 0.5], color="k", lw=2.0)
+
+
+def _fmt(metric: str, v: float) -> str:
+    if metric == "rho_ms":
+        return f"{v:.3f}"
+    return f"{v:+.1f}%" if metric == "excess" else f"{v:.3g}"
+
+
+def _panel(ax: Any, z: Any, mask: Any, xs: Sequence[Any], ys: Sequence[Any], x_axis: str,
+           y_axis: str, norm: Any, cmap: str, metric: str, title: str) -> Any:
+    shown = np.where(mask, np.nan, z)
+    im = ax.imshow(shown, origin="lower", cmap=cmap, norm=norm, aspect="auto")
+    ny, nx = z.shape
+    for iy in range(ny):
+        for ix in range(nx):
+            if mask[iy, ix]:
+                ax.add_patch(_hatch(ix, iy))
+                if nx * ny <= 100:
+                    ax.text(ix, iy, "unbounded", ha="center", va="center", fontsize=5.5)
+            elif nx * ny <= 100 and np.isfinite(z[iy, ix]):
+                # dark text on light cells and the other way round
+                r, g, b, _ = im.cmap(im.norm(z[iy, ix]))
+                ink = "k" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "w"
+                ax.text(ix, iy, _fmt(metric, float(z[iy, ix])), ha="center", va="center",
+                        fontsize=6, color=ink)
+    _draw_boundary(ax, mask)
+    ax.set_xticks(range(nx), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs],
+                  fontsize=7)
+    ax.set_yticks(range(ny), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys],
+                  fontsize=7)
+    ax.set_xlabel(x_axis)
+    ax.set_ylabel(y_axis)
+    ax.set_title(title, fontsize=9)
+    return im
+
+
+def _hatch(ix: int, iy: int) -> Any:
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((ix - 0.5, iy - 0.5), 1, 1, facecolor="0.85", edgecolor="0.4",
+                     hatch="////", lw=0.0)
+
+
+def _values(rows: Sequence[SweepRow], axis: str) -> list[Any]:
+    return list(dict.fromkeys(getattr(r.point, axis) for r in rows))
+
+
+def draw_heatmaps(rows: Sequence[SweepRow], out_dir: Path, x_axis: str, y_axis: str, *,
+                  metric: str = "j", baseline: str | None = None,
+                  stem: str = "sweep", title: str = "") -> list[Path]:
+    """PNG heatmaps of ``metric`` over (x_axis, y_axis): a panel per controller.
+
+    One figure per combination of the other varied axes; with ``baseline`` (a
+    controller) a second figure per combination: the other controllers' excess
+    ``100 (J / J_baseline - 1)`` [%].  Unbounded cells are hatched and fenced.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm, Normalize, TwoSlopeNorm
+
+    if metric not in METRICS:
+        raise ParameterError(f"--metric must be one of {', '.join(METRICS)}, got {metric!r}")
+    for a in (x_axis, y_axis):
+        if a not in AXES or a == "controller":
+            raise ParameterError(f"heatmap axes must be grid axes other than controller, got "
+                                 f"{a!r}")
+    if x_axis == y_axis:
+        raise ParameterError(f"heatmap axes must differ, got {x_axis!r} twice")
+    xs, ys, ctrls = _values(rows, x_axis), _values(rows, y_axis), _values(rows, "controller")
+    if baseline is not None and baseline not in ctrls:
+        raise ParameterError(f"--baseline {baseline!r} is not among the controllers "
+                             f"{', '.join(ctrls)}")
+    others = [a for a in AXES if a not in (x_axis, y_axis, "controller")
+              and len(_values(rows, a)) > 1]
+    groups: dict[tuple[Any, ...], list[SweepRow]] = {}
+    for r in rows:
+        groups.setdefault(tuple(getattr(r.point, a) for a in others), []).append(r)
+    written = []
+    for key, group in groups.items():
+        suffix = "".join(f"_{a}{v}" for a, v in zip(others, key, strict=True))
+        subtitle = " ".join(f"{a}={v}" for a, v in zip(others, key, strict=True))
+        cells: dict[str, tuple[Any, Any]] = {}
+        for c in ctrls:
+            z = np.full((len(ys), len(xs)), np.nan)
+            mask = np.zeros((len(ys), len(xs)), dtype=bool)
+            for r in group:
+                if r.point.controller == c:
+                    iy, ix = ys.index(getattr(r.point, y_axis)), xs.index(getattr(r.point, x_axis))
+                    z[iy, ix] = getattr(r.result, metric)
+                    mask[iy, ix] = metric != "rho_ms" and _unbounded(r)
+            cells[c] = (z, mask)
+        finite = np.concatenate([z[~m & np.isfinite(z)] for z, m in cells.values()])
+        if metric == "j" and finite.size and finite.min() > 0:
+            norm: Any = LogNorm(finite.min(), max(finite.max(), finite.min() * 1.0001))
+        elif metric == "rho_ms" and finite.size:
+            lo, hi = float(finite.min()), float(finite.max())
+            norm = TwoSlopeNorm(1.0, min(lo, 0.999), max(hi, 1.001))
+        else:
+            norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0, 1))
+        cmap = "RdYlGn_r" if metric == "rho_ms" else "viridis"
+        figures = [(f"{stem}_{metric}{suffix}.png", ctrls, cells, norm, cmap, metric)]
+        if baseline is not None:
+            zb, mb = cells[baseline]
+            excess = {c: (100.0 * (z / zb - 1.0), m | mb) for c, (z, m) in cells.items()
+                      if c != baseline}
+            vals = np.concatenate([z[~m & np.isfinite(z)] for z, m in excess.values()] or
+                                  [np.zeros(0)])
+            span = max(float(np.max(np.abs(vals))) if vals.size else 1.0, 1e-6)
+            figures.append((f"{stem}_{metric}_vs_{baseline}{suffix}.png", list(excess), excess,
+                            TwoSlopeNorm(0.0, -span, span), "RdBu_r", "excess"))
+        for fname, names, data, nrm, cm, kind in figures:
+            fig, axes = plt.subplots(1, len(names), figsize=(3.9 * len(names) + 0.8, 3.9),
+                                     squeeze=False)
+            im = None
+            for ax, c in zip(axes[0], names, strict=True):
+                z, m = data[c]
+                head = (f"{c}: excess over {baseline} [%]" if kind == "excess"
+                        else f"{c}: {METRICS[metric]}")
+                im = _panel(ax, z, m, xs, ys, x_axis, y_axis, nrm, cm, kind, head)
+            if im is not None:
+                fig.colorbar(im, ax=list(axes[0]), shrink=0.85)
+            fig.suptitle(" | ".join(t for t in (title, subtitle) if t), fontsize=9)
+            out_dir.mkdir(parents=True, exist_ok=True)
+            fig.savefig(out_dir / fname, dpi=100)
+            plt.close(fig)
+            written.append(out_dir / fname)
+    return written
+
+
+@dataclass
+class SweepJob:
+    """What ``netsusp sweep`` was asked: the grid, settings, evaluator and outputs."""
+
+    grid: SweepGrid
+    settings: SweepSettings
+    evaluator: str = "auto"
+    x_axis: str | None = None
+    y_axis: str | None = None
+    metric: str = "j"
+    baseline: str | None = None
+    name: str = "sweep"
+    title: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def plot_axes(self) -> tuple[str, str] | None:
+        """The heatmap axes: as given, else the first two varied (None: fewer than two)."""
+        varied = [a for a in self.grid.varied() if a != "controller"]
+        x = self.x_axis or next((a for a in varied if a != self.y_axis), None)
+        y = self.y_axis or next((a for a in varied if a != x), None)
+        return (x, y) if x and y else None
+
+
+#: CLI flag -> grid axis.
+_AXIS_FLAGS = {"m_sc": "m_sc", "m_ca": "m_ca", "delivery_sc": "delivery_sc",
+               "delivery_ca": "delivery_ca", "burst": "burst_length", "road": "road",
+               "period": "period_s", "controllers": "controller"}
+_RUN_KEYS = {"seeds", "duration_s", "root_seed", "evaluator", "velocity"}
+_PLOT_KEYS = {"x", "y", "metric", "baseline", "title"}
+
+
+def _load_toml(path: Path) -> dict[str, Any]:
+    try:
+        data: dict[str, Any] = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ScenarioError(f"--scenario {path}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"--scenario {path}: not TOML ({exc})") from None
+    for section, allowed in (("grid", set(AXES)), ("run", _RUN_KEYS), ("plot", _PLOT_KEYS)):
+        unknown = sorted(set(data.get(section, {})) - allowed)
+        if unknown:
+            raise ScenarioError(f"--scenario {path}: unknown key [{section}] {unknown[0]!r}; "
+                                f"allowed: {', '.join(sorted(allowed))}")
+    unknown = sorted(set(data) - {"grid", "run", "plot", "name"})
+    if unknown:
+        raise ScenarioError(f"--scenario {path}: unknown section {unknown[0]!r}")
+    return data
+
+
+def job_from_args(args: argparse.Namespace) -> SweepJob:
+    """The job from ``--scenario`` (a sweep TOML) overridden by the flags given."""
+    data = _load_toml(Path(args.scenario)) if args.scenario else {}
+    axes: dict[str, Any] = dict(data.get("grid", {}))
+    if args.delivery is not None:
+        axes["delivery_sc"] = axes["delivery_ca"] = args.delivery
+    for flag, axis in _AXIS_FLAGS.items():
+        if getattr(args, flag) is not None:
+            axes[axis] = getattr(args, flag)
+    run, plot = data.get("run", {}), data.get("plot", {})
+
+    def pick(flag: str, key: str, section: Mapping[str, Any], default: Any) -> Any:
+        value = getattr(args, flag)
+        return value if value is not None else section.get(key, default)
+
+    settings = SweepSettings(
+        n_seeds=pick("n_seeds", "seeds", run, SweepSettings.n_seeds),
+        duration_s=float(pick("duration", "duration_s", run, SweepSettings.duration_s)),
+        root_seed=pick("root_seed", "root_seed", run, SweepSettings.root_seed),
+        velocity=float(run.get("velocity", SweepSettings.velocity)),
+    )
+    stem = Path(args.scenario).stem if args.scenario else "sweep"
+    return SweepJob(
+        grid=grid_from_mapping(axes), settings=settings,
+        evaluator=pick("evaluator", "evaluator", run, "auto"),
+        x_axis=pick("x", "x", plot, None), y_axis=pick("y", "y", plot, None),
+        metric=pick("metric", "metric", plot, "j"), baseline=pick("baseline", "baseline",
+                                                                  plot, None),
+        name=str(data.get("name", stem)), title=str(plot.get("title", "")),
+    )
+
+
+def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``netsusp sweep`` (an axis: ``a,b,c`` or ``start:stop[:step]``)."""
+    p.add_argument("--scenario", help="a sweep TOML ([grid], [run], [plot]; "
+                   "scenarios/sweep_*.toml); flags override it")
+    g = p.add_argument_group("grid (each: a,b,c or start:stop[:step], stop included)")
+    g.add_argument("--m-sc", help="sensor-to-controller delay bound [samples] (default 2)")
+    g.add_argument("--m-ca", help="controller-to-actuator delay bound [samples] (default 4)")
+    g.add_argument("--delivery", help="delivery probability of both channels (their product)")
+    g.add_argument("--delivery-sc", help="sensor-to-controller delivery probability (0.98)")
+    g.add_argument("--delivery-ca", help="controller-to-actuator delivery probability (0.95)")
+    g.add_argument("--burst", help="Gilbert-Elliott mean burst length [samples]; 0 = "
+                   "Bernoulli (default 0)")
+    g.add_argument("--road", help="ISO 8608 classes A..H (default B)")
+    g.add_argument("--controllers", help="designs, e.g. paper,paper_ts,exact,lqr (default paper)")
+    g.add_argument("--period", help="sample period T [s] (default 0.1)")
+    r = p.add_argument_group("evaluation")
+    r.add_argument("--evaluator", choices=("auto", "analytic", "montecarlo", "stability"),
+                   default=None, help="auto (default): analytic where netsusp_core.analytic "
+                   "is installed, else Monte Carlo; stability: the spectral radii only")
+    r.add_argument("--seeds", dest="n_seeds", type=int, default=None,
+                   help="Monte-Carlo seeds per point (default 20)")
+    r.add_argument("--duration", type=float, default=None, help="run length [s] (default 20)")
+    r.add_argument("--root-seed", type=int, default=None, help="root of every point's seeds (0)")
+    r.add_argument("--serial", action="store_true", help="no dask: one point after the other")
+    r.add_argument("--scheduler", help="an existing dask scheduler, tcp://HOST:8786 "
+                   "(default: a LocalCluster of --workers processes)")
+    r.add_argument("--workers", type=int, default=2, help="LocalCluster workers (default 2)")
+    o = p.add_argument_group("output")
+    o.add_argument("--out", default=None, help="output folder (default results/sweep-NAME)")
+    o.add_argument("--table", default="table.csv",
+                   help="table file in --out: .csv (default table.csv) or .parquet")
+    o.add_argument("--x", default=None, help="heatmap x axis (default: first varied axis)")
+    o.add_argument("--y", default=None, help="heatmap y axis (default: second varied axis)")
+    o.add_argument("--metric", choices=list(METRICS), default=None, help="heatmap colour (j)")
+    o.add_argument("--baseline", default=None,
+                   help="also draw each controller's excess cost over this one [%%]")
+    o.add_argument("--no-plots", action="store_true", help="the table only")
+
+
+def sweep_command(args: argparse.Namespace, progress: Progress | None, out: TextIO) -> int:
+    """``netsusp sweep``: run the job, write the table and the heatmaps; 0 when done."""
+    job = job_from_args(args)
+    if args.workers < 1:
+        raise ParameterError(f"--workers must be >= 1, got {args.workers}")
+    if args.serial and args.scheduler:
+        raise ParameterError("--serial and --scheduler exclude each other; give one")
+    table_name = Path(args.table)
+    if table_name.suffix not in (".csv", ".parquet"):
+        raise ParameterError(f"--table must end .csv or .parquet, got {args.table!r}")
+    evaluator = resolve_evaluator(job.evaluator)
+    axes = job.plot_axes()
+    points = job.grid.points()
+    where = "serially" if args.serial else (args.scheduler or
+                                            f"a LocalCluster of {args.workers} workers")
+    out.write(f"sweep {job.name}: {len(points)} points ({' x '.join(job.grid.varied()) or 'one'})"
+              f", evaluator {evaluator}"
+              f"{f', {job.settings.n_seeds} seeds' if evaluator == 'montecarlo' else ''}, "
+              f"{where}\n")
+    out.flush()
+    if args.serial:
+        rows = run_serial(points, job.settings, evaluator, progress)
+    else:
+        rows = run_dask(points, job.settings, evaluator, scheduler=args.scheduler,
+                        n_workers=args.workers, progress=progress)
+    folder = Path(args.out) if args.out else Path("results") / f"sweep-{job.name}"
+    table = write_table(folder / table_name, rows)
+    pngs: list[Path] = []
+    metric = job.metric if evaluator != "stability" else "rho_ms"
+    if axes and not args.no_plots:
+        title = job.title or (f"{job.name}: {evaluator}"
+                              f"{f', {job.settings.n_seeds} seeds' if evaluator == 'montecarlo' else ''}")
+        pngs = draw_heatmaps(rows, folder, *axes, metric=metric, baseline=job.baseline,
+                             stem=re.sub(r"[^A-Za-z0-9_.-]", "_", job.name), title=title)
+    unbounded = sum(_unbounded(r) for r in rows)
+    failed = sum(bool(r.result.error) for r in rows)
+    out.write(f"{len(rows)} points: {unbounded} unbounded (rho_ms >= 1 or diverged), "
+              f"{failed} failed designs\nwrote {table}"
+              f"{''.join(f', {p.name}' for p in pngs)}\n")
+    return 0

@@ -47,6 +47,7 @@ from netsusp_core.sweep import (
 __all__ = [
     "SweepJob",
     "add_sweep_arguments",
+    "check_plot",
     "draw_heatmaps",
     "job_from_args",
     "read_table",
@@ -99,8 +100,12 @@ def run_dask(points: Sequence[SweepPoint], settings: SweepSettings, evaluator: s
     client: Any = None
     try:
         if scheduler is None:
-            cluster = dist.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+            # No dashboard; the scheduler still serves its HTTP health routes, by default
+            # on port 8787 of every interface: keep them on loopback, on a free port.
+            cluster = dist.LocalCluster(
+                n_workers=n_workers, threads_per_worker=1, processes=True,
+                dashboard_address=None, host="127.0.0.1",
+                scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
             client = dist.Client(cluster)
         else:
             client = dist.Client(scheduler, timeout="10s")
@@ -178,20 +183,31 @@ def _draw_boundary(ax: Any, mask: Any) -> None:
                 ax.plot([ix - 0.5, ix + 0.5], [iy + 0.5, iy + 0.5], color="k", lw=2.0)
 
 
-def _fmt(metric: str, v: float) -> str:
+def _fmt(metric: str, v: float, exponent: int) -> str:
     if metric == "rho_ms":
         return f"{v:.3f}"
-    return f"{v:+.1f}%" if metric == "excess" else f"{v:.3g}"
+    if metric == "excess":
+        return "0.0%" if abs(v) < 0.05 else f"{v:+.1f}%"
+    return f"{v / 10.0 ** exponent:.3g}"
+
+
+def _exponent(z: Any) -> int:
+    """The power of ten the cell labels are given in (0 for values near 1)."""
+    finite = np.abs(z[np.isfinite(z) & (z != 0)])
+    e = math.floor(math.log10(float(finite.max()))) if finite.size else 0
+    return e if abs(e) >= 3 else 0
 
 
 def _panel(ax: Any, z: Any, mask: Any, xs: Sequence[Any], ys: Sequence[Any], x_axis: str,
-           y_axis: str, norm: Any, cmap: str, metric: str, title: str) -> Any:
-    shown = np.where(mask, np.nan, z)
+           y_axis: str, norm: Any, cmap: str, metric: str, title: str, exponent: int) -> Any:
+    # rho_ms is drawn where it exceeds 1 too (its value is the point); the others hatched
+    hatch = mask if metric != "rho_ms" else np.zeros_like(mask)
+    shown = np.where(hatch, np.nan, z)
     im = ax.imshow(shown, origin="lower", cmap=cmap, norm=norm, aspect="auto")
     ny, nx = z.shape
     for iy in range(ny):
         for ix in range(nx):
-            if mask[iy, ix]:
+            if hatch[iy, ix]:
                 ax.add_patch(_hatch(ix, iy))
                 if nx * ny <= 100:
                     ax.text(ix, iy, "unbounded", ha="center", va="center", fontsize=5.5)
@@ -199,7 +215,7 @@ def _panel(ax: Any, z: Any, mask: Any, xs: Sequence[Any], ys: Sequence[Any], x_a
                 # dark text on light cells and the other way round
                 r, g, b, _ = im.cmap(im.norm(z[iy, ix]))
                 ink = "k" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "w"
-                ax.text(ix, iy, _fmt(metric, float(z[iy, ix])), ha="center", va="center",
+                ax.text(ix, iy, _fmt(metric, float(z[iy, ix]), exponent), ha="center", va="center",
                         fontsize=6, color=ink)
     _draw_boundary(ax, mask)
     ax.set_xticks(range(nx), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs],
@@ -223,6 +239,18 @@ def _values(rows: Sequence[SweepRow], axis: str) -> list[Any]:
     return list(dict.fromkeys(getattr(r.point, axis) for r in rows))
 
 
+def check_plot(x_axis: str | None, y_axis: str | None, metric: str) -> None:
+    """Raise ParameterError unless the heatmap axes and metric are drawable."""
+    if metric not in METRICS:
+        raise ParameterError(f"--metric must be one of {', '.join(METRICS)}, got {metric!r}")
+    for a in (x_axis, y_axis):
+        if a is not None and (a not in AXES or a == "controller"):
+            raise ParameterError(f"heatmap axes (--x, --y) must be grid axes other than "
+                                 f"controller ({', '.join(AXES[:-1])}), got {a!r}")
+    if x_axis is not None and x_axis == y_axis:
+        raise ParameterError(f"heatmap axes must differ, got {x_axis!r} twice")
+
+
 def draw_heatmaps(rows: Sequence[SweepRow], out_dir: Path, x_axis: str, y_axis: str, *,
                   metric: str = "j", baseline: str | None = None,
                   stem: str = "sweep", title: str = "") -> list[Path]:
@@ -238,14 +266,7 @@ def draw_heatmaps(rows: Sequence[SweepRow], out_dir: Path, x_axis: str, y_axis: 
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm, Normalize, TwoSlopeNorm
 
-    if metric not in METRICS:
-        raise ParameterError(f"--metric must be one of {', '.join(METRICS)}, got {metric!r}")
-    for a in (x_axis, y_axis):
-        if a not in AXES or a == "controller":
-            raise ParameterError(f"heatmap axes must be grid axes other than controller, got "
-                                 f"{a!r}")
-    if x_axis == y_axis:
-        raise ParameterError(f"heatmap axes must differ, got {x_axis!r} twice")
+    check_plot(x_axis, y_axis, metric)
     xs, ys, ctrls = _values(rows, x_axis), _values(rows, y_axis), _values(rows, "controller")
     if baseline is not None and baseline not in ctrls:
         raise ParameterError(f"--baseline {baseline!r} is not among the controllers "
@@ -267,9 +288,10 @@ def draw_heatmaps(rows: Sequence[SweepRow], out_dir: Path, x_axis: str, y_axis: 
                 if r.point.controller == c:
                     iy, ix = ys.index(getattr(r.point, y_axis)), xs.index(getattr(r.point, x_axis))
                     z[iy, ix] = getattr(r.result, metric)
-                    mask[iy, ix] = metric != "rho_ms" and _unbounded(r)
+                    mask[iy, ix] = _unbounded(r)
             cells[c] = (z, mask)
-        finite = np.concatenate([z[~m & np.isfinite(z)] for z, m in cells.values()])
+        finite = np.concatenate([z[(~m | (metric == "rho_ms")) & np.isfinite(z)]
+                                 for z, m in cells.values()])
         if metric == "j" and finite.size and finite.min() > 0:
             norm: Any = LogNorm(finite.min(), max(finite.max(), finite.min() * 1.0001))
         elif metric == "rho_ms" and finite.size:
@@ -289,14 +311,17 @@ def draw_heatmaps(rows: Sequence[SweepRow], out_dir: Path, x_axis: str, y_axis: 
             figures.append((f"{stem}_{metric}_vs_{baseline}{suffix}.png", list(excess), excess,
                             TwoSlopeNorm(0.0, -span, span), "RdBu_r", "excess"))
         for fname, names, data, nrm, cm, kind in figures:
-            fig, axes = plt.subplots(1, len(names), figsize=(3.9 * len(names) + 0.8, 3.9),
-                                     squeeze=False)
+            fig, axes = plt.subplots(1, len(names), figsize=(3.9 * len(names) + 1.0, 3.9),
+                                     squeeze=False, layout="constrained")
             im = None
+            exponent = 0 if kind == "excess" else _exponent(
+                np.concatenate([data[c][0].ravel() for c in names]))
+            unit = f" [x 1e{exponent}]" if exponent else ""
             for ax, c in zip(axes[0], names, strict=True):
                 z, m = data[c]
                 head = (f"{c}: excess over {baseline} [%]" if kind == "excess"
-                        else f"{c}: {METRICS[metric]}")
-                im = _panel(ax, z, m, xs, ys, x_axis, y_axis, nrm, cm, kind, head)
+                        else f"{c}: {METRICS[metric]}{unit}")
+                im = _panel(ax, z, m, xs, ys, x_axis, y_axis, nrm, cm, kind, head, exponent)
             if im is not None:
                 fig.colorbar(im, ax=list(axes[0]), shrink=0.85)
             fig.suptitle(" | ".join(t for t in (title, subtitle) if t), fontsize=9)
@@ -438,6 +463,11 @@ def sweep_command(args: argparse.Namespace, progress: Progress | None, out: Text
     if table_name.suffix not in (".csv", ".parquet"):
         raise ParameterError(f"--table must end .csv or .parquet, got {args.table!r}")
     evaluator = resolve_evaluator(job.evaluator)
+    metric = job.metric if evaluator != "stability" else "rho_ms"
+    check_plot(job.x_axis, job.y_axis, metric)
+    if job.baseline is not None and job.baseline not in job.grid.controller:
+        raise ParameterError(f"--baseline {job.baseline!r} is not among the controllers "
+                             f"{', '.join(job.grid.controller)}")
     axes = job.plot_axes()
     points = job.grid.points()
     where = "serially" if args.serial else (args.scheduler or
@@ -455,7 +485,6 @@ def sweep_command(args: argparse.Namespace, progress: Progress | None, out: Text
     folder = Path(args.out) if args.out else Path("results") / f"sweep-{job.name}"
     table = write_table(folder / table_name, rows)
     pngs: list[Path] = []
-    metric = job.metric if evaluator != "stability" else "rho_ms"
     if axes and not args.no_plots:
         title = job.title or (f"{job.name}: {evaluator}"
                               f"{f', {job.settings.n_seeds} seeds' if evaluator == 'montecarlo' else ''}")

@@ -222,9 +222,11 @@ def main(argv: list[str] | None = None) -> int:
         lines += ["", f"## {title}", "", note, ""] + _table(rows, _fmt)
     text = "\n".join(lines) + "\n"
     old = Path(args.out).read_text(encoding="utf-8") if Path(args.out).exists() else ""
-    if "<!-- soak -->" in old:  # benchmarks/soak.py's section (70 minutes): kept
-        block = old[old.index("<!-- soak -->"):old.index("<!-- /soak -->") + 14]
-        text += "\n" + block + "\n"
+    # sections of the long benchmarks run by hand (soak.py: 70 minutes; bench_sweep.py): kept
+    for tag in ("soak", "sweep"):
+        if f"<!-- {tag} -->" in old:
+            start, end = old.index(f"<!-- {tag} -->"), old.index(f"<!-- /{tag} -->")
+            text += "\n" + old[start:end + len(f"<!-- /{tag} -->")] + "\n"
     Path(args.out).write_text(text, encoding="utf-8")
     sys.stdout.write(text)
     return 0

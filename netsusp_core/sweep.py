@@ -24,7 +24,10 @@ Seeds.  Point ``p`` runs the Monte-Carlo seeds::
 where ``network_key`` lists every axis but the controller: the seeds are a function of
 the point alone (not of the order or the machine that evaluates it, so a serial and a
 distributed run agree bit for bit), and the controllers of one network share their
-roads and packet fates (a paired comparison, as in the paper tables).
+roads and packet fates (a paired comparison, as in the paper tables).  With
+``common_seeds`` the key is the empty string: every point runs the same seeds (common
+random numbers: the same road phases everywhere and each channel's fates from the
+same uniforms, so neighbouring points differ by their parameters, not by their luck).
 
 Evaluators (:data:`EVALUATORS`) map ``(point, settings)`` to a :class:`PointResult`:
 ``montecarlo`` (:func:`~netsusp_core.simulator.simulate` over the point's seeds),
@@ -64,6 +67,7 @@ __all__ = [
     "PointResult",
     "SweepRow",
     "burst_model",
+    "clear_design_cache",
     "evaluate_analytic",
     "evaluate_monte_carlo",
     "evaluate_point",
@@ -293,12 +297,15 @@ class SweepSettings:
         Enters every point's SeedSequence (another root: another, independent seed set).
     velocity : float
         v0 [m/s].
+    common_seeds : bool
+        Every point the same seeds (module docstring); default: seeds per network.
     """
 
     n_seeds: int = 20
     duration_s: float = 20.0
     root_seed: int = 0
     velocity: float = 20.0
+    common_seeds: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.n_seeds, bool) or int(self.n_seeds) != self.n_seeds or self.n_seeds < 1:
@@ -321,7 +328,8 @@ def point_seeds(point: SweepPoint, settings: SweepSettings) -> tuple[int, ...]:
     >>> point_seeds(p, SweepSettings(n_seeds=3)) == point_seeds(p, SweepSettings(n_seeds=3))
     True
     """
-    digest = hashlib.sha256(point.network_key().encode("utf-8")).digest()
+    key = "" if settings.common_seeds else point.network_key()
+    digest = hashlib.sha256(key.encode("utf-8")).digest()
     words = np.frombuffer(digest, dtype="<u4").tolist()
     ss = np.random.SeedSequence([int(settings.root_seed), *words])
     return tuple(int(s) for s in ss.generate_state(int(settings.n_seeds), dtype=np.uint32))
@@ -338,6 +346,12 @@ def _law(m_sc: int, m_ca: int, road: str, period_s: float, velocity: float,
          controller: str) -> ControlLaw:
     # Designs are deterministic: a per-process cache changes no result, only the time.
     return design(_system(m_sc, m_ca, road, period_s, velocity), controller).law
+
+
+def clear_design_cache() -> None:
+    """Forget the cached systems and laws (a benchmark's cold start; results do not change)."""
+    _law.cache_clear()
+    _system.cache_clear()
 
 
 def point_spec(point: SweepPoint, settings: SweepSettings) -> tuple[LoopSpec, ControlLaw]:

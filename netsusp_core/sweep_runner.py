@@ -359,7 +359,7 @@ class SweepJob:
 _AXIS_FLAGS = {"m_sc": "m_sc", "m_ca": "m_ca", "delivery_sc": "delivery_sc",
                "delivery_ca": "delivery_ca", "burst": "burst_length", "road": "road",
                "period": "period_s", "controllers": "controller"}
-_RUN_KEYS = {"seeds", "duration_s", "root_seed", "evaluator", "velocity"}
+_RUN_KEYS = {"seeds", "duration_s", "root_seed", "evaluator", "velocity", "common_seeds"}
 _PLOT_KEYS = {"x", "y", "metric", "baseline", "title"}
 
 
@@ -401,6 +401,7 @@ def job_from_args(args: argparse.Namespace) -> SweepJob:
         duration_s=float(pick("duration", "duration_s", run, SweepSettings.duration_s)),
         root_seed=pick("root_seed", "root_seed", run, SweepSettings.root_seed),
         velocity=float(run.get("velocity", SweepSettings.velocity)),
+        common_seeds=bool(args.common_seeds or run.get("common_seeds", False)),
     )
     stem = Path(args.scenario).stem if args.scenario else "sweep"
     return SweepJob(
@@ -436,6 +437,9 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
                    help="Monte-Carlo seeds per point (default 20)")
     r.add_argument("--duration", type=float, default=None, help="run length [s] (default 20)")
     r.add_argument("--root-seed", type=int, default=None, help="root of every point's seeds (0)")
+    r.add_argument("--common-seeds", action="store_true",
+                   help="every point the same seeds (common random numbers; default: seeds "
+                   "per network point)")
     r.add_argument("--serial", action="store_true", help="no dask: one point after the other")
     r.add_argument("--scheduler", help="an existing dask scheduler, tcp://HOST:8786 "
                    "(default: a LocalCluster of --workers processes)")

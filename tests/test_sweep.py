@@ -144,6 +144,19 @@ def test_seeds_depend_on_the_network_only_not_on_order_or_controller() -> None:
     assert many[:3] == point_seeds(p, SMALL)  # more seeds extend the set
 
 
+def test_common_seeds_show_that_sensor_drops_cost_the_time_stamp_laws_almost_nothing() -> None:
+    # With w(k) known and no plant noise, a held sample propagated by its age (time
+    # stamp) predicts x(k) exactly: sensor-to-controller drops barely move J for
+    # `exact`, while the nominal-age predictor of `paper` pays for every stale sample.
+    settings = SweepSettings(n_seeds=4, duration_s=10.0, common_seeds=True)
+    pts = {(d, c): SweepPoint(2, 4, d, 0.6, 0.0, "B", 0.1, c)
+           for d in (1.0, 0.4) for c in ("paper", "exact")}
+    assert len({point_seeds(p, settings) for p in pts.values()}) == 1
+    j = {k: evaluate_point(p, settings, "montecarlo").result.j for k, p in pts.items()}
+    assert j[(0.4, "exact")] == pytest.approx(j[(1.0, "exact")], rel=0.01)
+    assert j[(0.4, "paper")] > 1.2 * j[(1.0, "paper")]
+
+
 def test_burst_model_keeps_the_mean_loss_and_has_the_burst_length() -> None:
     ge = burst_model(0.8, 5.0)
     assert ge is not None and ge.mean_loss == pytest.approx(0.2, abs=1e-15)

@@ -68,6 +68,8 @@ __all__ = [
     "SweepRow",
     "burst_model",
     "clear_design_cache",
+    "design_key",
+    "design_law",
     "evaluate_analytic",
     "evaluate_monte_carlo",
     "evaluate_point",
@@ -335,6 +337,17 @@ def point_seeds(point: SweepPoint, settings: SweepSettings) -> tuple[int, ...]:
     return tuple(int(s) for s in ss.generate_state(int(settings.n_seeds), dtype=np.uint32))
 
 
+#: What a design depends on: (m_sc, m_ca, road, period_s, velocity, controller).
+DesignKey = tuple[int, int, str, float, float, str]
+
+
+def design_key(point: SweepPoint, settings: SweepSettings) -> DesignKey:
+    """The arguments of the point's design (many points share one: only delivery and
+    burst length differ)."""
+    return (point.m_sc, point.m_ca, point.road, point.period_s, settings.velocity,
+            point.controller)
+
+
 @lru_cache(maxsize=256)
 def _system(m_sc: int, m_ca: int, road: str, period_s: float, velocity: float) -> NetworkedSystem:
     exo = exosystem(period_s, RoadParameters(gd0=ISO_8608_CLASSES[road], velocity=velocity))
@@ -342,32 +355,30 @@ def _system(m_sc: int, m_ca: int, road: str, period_s: float, velocity: float) -
 
 
 @lru_cache(maxsize=256)
-def _law(m_sc: int, m_ca: int, road: str, period_s: float, velocity: float,
-         controller: str) -> ControlLaw:
-    # Designs are deterministic: a per-process cache changes no result, only the time.
-    return design(_system(m_sc, m_ca, road, period_s, velocity), controller).law
+def design_law(key: DesignKey) -> ControlLaw | str:
+    """The law of a design key, or why the design failed (a SolverError's message).
+
+    Designs are deterministic: the per-process cache changes no result, only the time.
+    The dask runner runs this once per key as a task of its own.
+    """
+    m_sc, m_ca, road, period_s, velocity, controller = key
+    try:
+        return design(_system(m_sc, m_ca, road, period_s, velocity), controller).law
+    except SolverError as exc:
+        return f"{type(exc).__name__}: {exc}"
 
 
 def clear_design_cache() -> None:
     """Forget the cached systems and laws (a benchmark's cold start; results do not change)."""
-    _law.cache_clear()
+    design_law.cache_clear()
     _system.cache_clear()
 
 
-def point_spec(point: SweepPoint, settings: SweepSettings) -> tuple[LoopSpec, ControlLaw]:
-    """The engine's scenario and the designed law of a point.
-
-    Raises
-    ------
-    SolverError
-        The design has no acceptable solution at this point.
-    """
+def point_spec(point: SweepPoint, settings: SweepSettings) -> LoopSpec:
+    """The engine's scenario of a point (system, both channels, run length)."""
     system = _system(point.m_sc, point.m_ca, point.road, point.period_s, settings.velocity)
-    law = _law(point.m_sc, point.m_ca, point.road, point.period_s, settings.velocity,
-               point.controller)
-    spec = LoopSpec(system, point.channel("sc"), point.channel("ca"),
+    return LoopSpec(system, point.channel("sc"), point.channel("ca"),
                     settings.n_ticks(point.period_s))
-    return spec, law
 
 
 @dataclass(frozen=True)
@@ -461,18 +472,9 @@ def _radii(spec: LoopSpec, law: ControlLaw) -> tuple[float, float]:
     return float(np.max(np.abs(np.linalg.eigvals(nominal)))), math.nan
 
 
-def _failed(evaluator: str, n_seeds: int, exc: Exception) -> PointResult:
-    nan = math.nan
-    return PointResult(evaluator, n_seeds, nan, nan, nan, nan, nan, nan, nan, nan, nan, False, 0,
-                       error=f"{type(exc).__name__}: {exc}")
-
-
-def evaluate_monte_carlo(point: SweepPoint, settings: SweepSettings) -> PointResult:
+def evaluate_monte_carlo(point: SweepPoint, settings: SweepSettings, spec: LoopSpec,
+                         law: ControlLaw) -> PointResult:
     """Mean figures over :func:`point_seeds` from :func:`~netsusp_core.simulator.simulate`."""
-    try:
-        spec, law = point_spec(point, settings)
-    except SolverError as exc:
-        return _failed("montecarlo", settings.n_seeds, exc)
     seeds = point_seeds(point, settings)
     res = simulate(spec, law, seeds)
     per_seed = res.metrics(spec.system.weights)
@@ -487,12 +489,9 @@ def evaluate_monte_carlo(point: SweepPoint, settings: SweepSettings) -> PointRes
                        mean.pds, rho_nom, rho_ms, diverged == 0 and not rho_ms >= 1.0, diverged)
 
 
-def evaluate_stability(point: SweepPoint, settings: SweepSettings) -> PointResult:
+def evaluate_stability(point: SweepPoint, settings: SweepSettings, spec: LoopSpec,
+                       law: ControlLaw) -> PointResult:
     """The spectral radii only (the cost figures are NaN): the stability boundary."""
-    try:
-        spec, law = point_spec(point, settings)
-    except SolverError as exc:
-        return _failed("stability", 0, exc)
     rho_nom, rho_ms = _radii(spec, law)
     nan = math.nan
     return PointResult("stability", 0, nan, nan, nan, nan, nan, nan, nan, rho_nom, rho_ms,
@@ -510,7 +509,8 @@ def _analytic_module() -> Any:
     return analytic
 
 
-def evaluate_analytic(point: SweepPoint, settings: SweepSettings) -> PointResult:
+def evaluate_analytic(point: SweepPoint, settings: SweepSettings, spec: LoopSpec,
+                      law: ControlLaw) -> PointResult:
     """E[J], E[RMS] and rho_ms from ``netsusp_core.analytic.expected_cost`` (no seeds).
 
     Raises
@@ -518,12 +518,7 @@ def evaluate_analytic(point: SweepPoint, settings: SweepSettings) -> PointResult
     NetsuspError
         ``netsusp_core.analytic`` is not installed.
     """
-    analytic = _analytic_module()
-    try:
-        spec, law = point_spec(point, settings)
-    except SolverError as exc:
-        return _failed("analytic", 0, exc)
-    r = analytic.expected_cost(spec, law)
+    r = _analytic_module().expected_cost(spec, law)
     nominal = jump_system(spec.system, law).modes[(1, 1)]
     rho_nom = float(np.max(np.abs(np.linalg.eigvals(nominal))))
     return PointResult("analytic", 0, float(r.j), 0.0, float(r.sma_rms), float(r.sd_rms),
@@ -531,8 +526,9 @@ def evaluate_analytic(point: SweepPoint, settings: SweepSettings) -> PointResult
                        bool(r.bounded), 0)
 
 
-#: evaluator name -> function(point, settings) -> PointResult
-EVALUATORS: dict[str, Callable[[SweepPoint, SweepSettings], PointResult]] = {
+#: evaluator name -> function(point, settings, spec, law) -> PointResult
+Evaluator = Callable[[SweepPoint, SweepSettings, LoopSpec, ControlLaw], PointResult]
+EVALUATORS: dict[str, Evaluator] = {
     "montecarlo": evaluate_monte_carlo,
     "analytic": evaluate_analytic,
     "stability": evaluate_stability,
@@ -561,6 +557,20 @@ def resolve_evaluator(name: str) -> str:
     return name
 
 
-def evaluate_point(point: SweepPoint, settings: SweepSettings, evaluator: str) -> SweepRow:
-    """One row: ``EVALUATORS[evaluator](point, settings)`` (what a dask task runs)."""
-    return SweepRow(point, EVALUATORS[evaluator](point, settings))
+def evaluate_point(point: SweepPoint, settings: SweepSettings, evaluator: str,
+                   law: ControlLaw | str | None = None) -> SweepRow:
+    """One row: ``EVALUATORS[evaluator]`` at the point (what a dask task runs).
+
+    ``law`` is :func:`design_law` of the point's :func:`design_key` (computed here when
+    not given); a failed design gives a row of NaN figures with the reason in ``error``.
+    """
+    if evaluator == "analytic":
+        _analytic_module()  # the clear error before any design work
+    if law is None:
+        law = design_law(design_key(point, settings))
+    if isinstance(law, str):
+        nan = math.nan
+        return SweepRow(point, PointResult(evaluator, 0, nan, nan, nan, nan, nan, nan, nan, nan,
+                                           nan, False, 0, error=law))
+    return SweepRow(point, EVALUATORS[evaluator](point, settings, point_spec(point, settings),
+                                                 law))

@@ -38,6 +38,8 @@ from netsusp_core.sweep import (
     SweepRow,
     SweepSettings,
     columns_to_rows,
+    design_key,
+    design_law,
     evaluate_point,
     grid_from_mapping,
     resolve_evaluator,
@@ -109,8 +111,13 @@ def run_dask(points: Sequence[SweepPoint], settings: SweepSettings, evaluator: s
             client = dist.Client(cluster)
         else:
             client = dist.Client(scheduler, timeout="10s")
-        futures = client.map(evaluate_point, list(points), settings=settings,
-                             evaluator=evaluator, key="sweep-point", pure=False)
+        # One design task per design key (points differing only in delivery or burst
+        # length share it), then one task per point that depends on its design.
+        keys = {design_key(p, settings) for p in points}
+        # pure=False: unique task keys, so two sweeps on one scheduler never share a result
+        laws = {k: client.submit(design_law, k, pure=False) for k in sorted(keys)}
+        futures = [client.submit(evaluate_point, p, settings, evaluator,
+                                 laws[design_key(p, settings)], pure=False) for p in points]
         index = {f.key: i for i, f in enumerate(futures)}
         rows: list[SweepRow | None] = [None] * len(futures)
         for done, fut in enumerate(dist.as_completed(futures), start=1):

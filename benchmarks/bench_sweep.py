@@ -2,7 +2,7 @@
 
 Wall time of the same grid (Monte Carlo) run by :func:`run_serial` in this process and by
 :func:`run_dask` on a fresh LocalCluster (2 single-threaded worker processes; its start
-and close included, and a row without them), alternating, median of the repeats; the
+and close timed apart), alternating, median of the repeats; the
 tables are compared bit for bit every time.  BLAS is pinned to one thread before numpy
 is imported, as in benchmarks/run.py (the workers pin themselves: dask's default).  The
 design cache is cleared before every serial repeat (the workers start cold too).
@@ -33,19 +33,41 @@ from netsusp_core.sweep import (  # noqa: E402
 )
 from netsusp_core.sweep_runner import run_dask, run_serial  # noqa: E402
 
-GRID = SweepGrid(m_sc=(1, 2, 3), m_ca=(2, 4), delivery_sc=(0.6, 1.0),
-                 controller=("paper", "exact"))
+GRID = SweepGrid(m_sc=(1, 2, 3), m_ca=(2, 4), delivery_sc=(0.4, 0.7, 1.0),
+                 delivery_ca=(0.6, 1.0), controller=("paper", "exact"))
 SETTINGS = SweepSettings(n_seeds=50, duration_s=20.0)
 
 
-def _timed_dask(points: list[Any]) -> tuple[float, float, list[Any]]:
-    """(total wall time, time from the first to the last result, rows)."""
-    marks: list[float] = []
+def _timed_dask(points: list[Any]) -> tuple[float, float, float, float, list[Any]]:
+    """(cluster start, first run, second run, cluster close) wall times [s] and the rows.
+
+    The cluster is the one :func:`run_dask` would start (2 single-threaded worker
+    processes, no dashboard), started here so that its start and close are timed apart.
+    The second run goes to the same workers (imports warm) with their design caches
+    cleared first, like the serial runner's.
+    """
+    import distributed
+
+    dist: Any = distributed
     t0 = time.perf_counter()
-    rows = run_dask(points, SETTINGS, "montecarlo", n_workers=2,
-                    progress=lambda done, total, label: marks.append(time.perf_counter()))
-    total = time.perf_counter() - t0
-    return total, marks[-1] - marks[0], rows
+    cluster = dist.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                dashboard_address=None, host="127.0.0.1",
+                                scheduler_kwargs={"dashboard": False,
+                                                  "dashboard_address": "127.0.0.1:0"})
+    t1 = time.perf_counter()
+    try:
+        rows = run_dask(points, SETTINGS, "montecarlo", scheduler=cluster.scheduler_address)
+        t2 = time.perf_counter()
+        with dist.Client(cluster) as client:
+            client.run(clear_design_cache)
+        t3 = time.perf_counter()
+        again = run_dask(points, SETTINGS, "montecarlo", scheduler=cluster.scheduler_address)
+        t4 = time.perf_counter()
+    finally:
+        cluster.close()
+    if rows_to_columns(again) != rows_to_columns(rows):
+        raise AssertionError("two runs on one cluster differ")
+    return t1 - t0, t2 - t1, t4 - t3, time.perf_counter() - t4, rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,30 +76,46 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
     points = GRID.points()
-    serial_t, dask_t, dask_run, equal = [], [], [], True
+    serial_t: list[float] = []
+    start_t: list[float] = []
+    run_t: list[float] = []
+    close_t: list[float] = []
+    warm_t: list[float] = []
+    cpu_t: list[float] = []
+    equal = True
     load0 = os.getloadavg()
     for i in range(args.repeats):
         sys.stderr.write(f"bench_sweep: repeat {i + 1}/{args.repeats}\n")
         clear_design_cache()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         serial = run_serial(points, SETTINGS, "montecarlo")
         serial_t.append(time.perf_counter() - t0)
-        total, running, rows = _timed_dask(points)
-        dask_t.append(total)
-        dask_run.append(running)
+        cpu_t.append(time.process_time() - c0)
+        start, run, warm, close, rows = _timed_dask(points)
+        start_t.append(start)
+        run_t.append(run)
+        warm_t.append(warm)
+        close_t.append(close)
         equal &= rows_to_columns(rows) == rows_to_columns(serial)
-    s, d = statistics.median(serial_t), statistics.median(dask_t)
+    med = statistics.median
+    s, r = med(serial_t), med(run_t)
+    total = med([a + b + c for a, b, c in zip(start_t, run_t, close_t, strict=True)])
     table = {
-        "grid: points (m_sc x m_ca x delivery_sc x controller), seeds, ticks":
+        "grid: points (m_sc x m_ca x delivery_sc x delivery_ca x controller), seeds, ticks":
             f"{len(points)}, {SETTINGS.n_seeds}, {SETTINGS.n_ticks(0.1)}",
-        "serial wall time [s] (median)": f"{s:.2f}",
-        "2-worker LocalCluster wall time incl. start/close [s] (median)": f"{d:.2f}",
-        "speed-up serial / LocalCluster": f"{s / d:.2f}",
-        "LocalCluster, first to last result [s] (median)":
-            f"{statistics.median(dask_run):.2f}",
+        "serial wall time [s]": f"{s:.2f}",
+        "serial CPU time of this process [s] (wall / CPU: how loaded the machine was)":
+            f"{med(cpu_t):.2f}",
+        "2-worker LocalCluster: run (submit to last result) [s]": f"{r:.2f}",
+        "speed-up serial / LocalCluster run": f"{s / r:.2f}",
+        "same cluster again, workers warm (design caches cleared) [s]": f"{med(warm_t):.2f}",
+        "speed-up serial / warm LocalCluster run": f"{s / med(warm_t):.2f}",
+        "LocalCluster start / close [s]": f"{med(start_t):.2f} / {med(close_t):.2f}",
+        "speed-up serial / LocalCluster start + run + close": f"{s / total:.2f}",
         "tables equal bit for bit in every repeat": str(equal),
         "serial repeats [s]": ", ".join(f"{t:.2f}" for t in serial_t),
-        "LocalCluster repeats [s]": ", ".join(f"{t:.2f}" for t in dask_t),
+        "LocalCluster run repeats [s]": ", ".join(f"{t:.2f}" for t in run_t),
+        "warm LocalCluster run repeats [s]": ", ".join(f"{t:.2f}" for t in warm_t),
         "load average (1 min) at start / end": f"{load0[0]:.2f} / {os.getloadavg()[0]:.2f}",
     }
     lines = ["<!-- sweep -->", "## netsusp sweep: serial against a 2-worker LocalCluster", "",

@@ -29,7 +29,11 @@ roads and packet fates (a paired comparison, as in the paper tables).  With
 random numbers: the same road phases everywhere and each channel's fates from the
 same uniforms, so neighbouring points differ by their parameters, not by their luck).
 
-Evaluators (:data:`EVALUATORS`) map ``(point, settings)`` to a :class:`PointResult`:
+Designs (:func:`design_law`) depend on :func:`design_key` only -- delays, road, period,
+speed, controller -- so the points that differ in delivery or burst length share one.
+Evaluators (:data:`EVALUATORS`) map ``(point, settings, spec, law)`` to a
+:class:`PointResult`; :func:`evaluate_point` builds the spec and the law and turns a
+failed design into a row with the reason:
 ``montecarlo`` (:func:`~netsusp_core.simulator.simulate` over the point's seeds),
 ``analytic`` (``netsusp_core.analytic.expected_cost``, imported lazily: it raises
 :class:`NetsuspError` where that module is not installed) and ``stability`` (the

@@ -23,7 +23,7 @@ import math
 import re
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -352,7 +352,6 @@ class SweepJob:
     baseline: str | None = None
     name: str = "sweep"
     title: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def plot_axes(self) -> tuple[str, str] | None:
         """The heatmap axes: as given, else the first two varied (None: fewer than two)."""

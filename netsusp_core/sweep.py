@@ -72,6 +72,7 @@ __all__ = [
     "SweepRow",
     "burst_model",
     "clear_design_cache",
+    "DesignKey",
     "design_key",
     "design_law",
     "evaluate_analytic",

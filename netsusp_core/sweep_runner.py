@@ -4,8 +4,11 @@ The points and their evaluation are pure (:mod:`netsusp_core.sweep`); here they 
 either one after the other in this process (:func:`run_serial`) or as one task per
 point on dask.distributed (:func:`run_dask`: a two-worker LocalCluster of processes by
 default, or an existing scheduler).  Each point's seeds are a function of the point,
-so both runners return the same rows, bit for bit, in grid order.  dask is imported
-only inside :func:`run_dask`.
+and both runners evaluate with BLAS/LAPACK on one thread (threadpoolctl): OpenBLAS
+rounds differently with more threads (the last bit of a 100-seed run moved here), so
+with the thread count fixed the two runners return the same rows, bit for bit, in grid
+order, whatever the machine's or the cluster's defaults.  dask is imported only inside
+:func:`run_dask`.
 
 Outputs (``--out DIR``): the table (CSV with every float in ``repr`` form, so that
 reading it back gives the same bits; Parquet when the name ends ``.parquet``, which
@@ -28,11 +31,14 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
+from netsusp_core.design import ControlLaw
 from netsusp_core.errors import NetsuspError, ParameterError, ScenarioError
 from netsusp_core.sweep import (
     AXES,
     COLUMNS,
+    DesignKey,
     SweepGrid,
     SweepPoint,
     SweepRow,
@@ -72,14 +78,31 @@ def _label(point: SweepPoint) -> str:
             f"{point.road} {point.controller}")
 
 
+def _one_blas_thread() -> None:
+    """BLAS/LAPACK on one thread in this process from now on (a worker's setting)."""
+    threadpool_limits(limits=1)
+
+
+def _design_pinned(key: DesignKey) -> ControlLaw | str:
+    _one_blas_thread()
+    return design_law(key)
+
+
+def _evaluate_pinned(point: SweepPoint, settings: SweepSettings, evaluator: str,
+                     law: ControlLaw | str) -> SweepRow:
+    _one_blas_thread()
+    return evaluate_point(point, settings, evaluator, law)
+
+
 def run_serial(points: Sequence[SweepPoint], settings: SweepSettings, evaluator: str,
                progress: Progress | None = None) -> list[SweepRow]:
-    """Evaluate every point in this process, in order."""
+    """Evaluate every point in this process, in order (BLAS on one thread meanwhile)."""
     rows = []
-    for i, point in enumerate(points):
-        rows.append(evaluate_point(point, settings, evaluator))
-        if progress:
-            progress(i + 1, len(points), _label(point))
+    with threadpool_limits(limits=1):
+        for i, point in enumerate(points):
+            rows.append(evaluate_point(point, settings, evaluator))
+            if progress:
+                progress(i + 1, len(points), _label(point))
     return rows
 
 
@@ -115,8 +138,8 @@ def run_dask(points: Sequence[SweepPoint], settings: SweepSettings, evaluator: s
         # length share it), then one task per point that depends on its design.
         keys = {design_key(p, settings) for p in points}
         # pure=False: unique task keys, so two sweeps on one scheduler never share a result
-        laws = {k: client.submit(design_law, k, pure=False) for k in sorted(keys)}
-        futures = [client.submit(evaluate_point, p, settings, evaluator,
+        laws = {k: client.submit(_design_pinned, k, pure=False) for k in sorted(keys)}
+        futures = [client.submit(_evaluate_pinned, p, settings, evaluator,
                                  laws[design_key(p, settings)], pure=False) for p in points]
         index = {f.key: i for i, f in enumerate(futures)}
         rows: list[SweepRow | None] = [None] * len(futures)

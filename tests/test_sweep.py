@@ -70,9 +70,12 @@ def test_two_worker_local_cluster_equals_the_serial_run_bit_for_bit() -> None:
     grid = SweepGrid(m_sc=(1, 2), delivery_sc=(0.6, 1.0), controller=("paper", "lqr"))
     points = grid.points()
     assert len(points) == 8
-    serial = run_serial(points, SMALL, "montecarlo")
+    # 100 seeds: wide enough that OpenBLAS would round differently with 2 threads than
+    # with 1 (as the workers run) if the serial runner did not pin it as well
+    settings = SweepSettings(n_seeds=100, duration_s=3.0, root_seed=5)
+    serial = run_serial(points, settings, "montecarlo")
     seen: list[int] = []
-    distributed = run_dask(points, SMALL, "montecarlo", n_workers=2,
+    distributed = run_dask(points, settings, "montecarlo", n_workers=2,
                            progress=lambda done, total, label: seen.append(done))
     assert seen == list(range(1, 9))
     assert [r.point for r in distributed] == points  # grid order, whatever finished first

@@ -266,3 +266,14 @@ def test_bad_grid_input_is_one_line_and_exit_2(
                  *argv]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("netsusp: error:") and word in err, err
+
+
+@pytest.mark.slow
+def test_an_unreachable_scheduler_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # port 9 (discard) on loopback: nothing listens; distributed gives up after 10 s
+    assert main(["sweep", "--scheduler", "tcp://127.0.0.1:9", "--evaluator", "stability",
+                 "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--scheduler tcp://127.0.0.1:9: cannot connect" in err

@@ -38,7 +38,8 @@ GRID = SweepGrid(m_sc=(1, 2, 3), m_ca=(2, 4), delivery_sc=(0.4, 0.7, 1.0),
 SETTINGS = SweepSettings(n_seeds=50, duration_s=20.0)
 
 
-def _timed_dask(points: list[Any]) -> tuple[float, float, float, float, list[Any]]:
+def _timed_dask(points: list[Any], settings: SweepSettings
+                ) -> tuple[float, float, float, float, list[Any]]:
     """(cluster start, first run, second run, cluster close) wall times [s] and the rows.
 
     The cluster is the one :func:`run_dask` would start (2 single-threaded worker
@@ -56,12 +57,12 @@ def _timed_dask(points: list[Any]) -> tuple[float, float, float, float, list[Any
                                                   "dashboard_address": "127.0.0.1:0"})
     t1 = time.perf_counter()
     try:
-        rows = run_dask(points, SETTINGS, "montecarlo", scheduler=cluster.scheduler_address)
+        rows = run_dask(points, settings, "montecarlo", scheduler=cluster.scheduler_address)
         t2 = time.perf_counter()
         with dist.Client(cluster) as client:
             client.run(clear_design_cache)
         t3 = time.perf_counter()
-        again = run_dask(points, SETTINGS, "montecarlo", scheduler=cluster.scheduler_address)
+        again = run_dask(points, settings, "montecarlo", scheduler=cluster.scheduler_address)
         t4 = time.perf_counter()
     finally:
         cluster.close()
@@ -70,12 +71,8 @@ def _timed_dask(points: list[Any]) -> tuple[float, float, float, float, list[Any
     return t1 - t0, t2 - t1, t4 - t3, time.perf_counter() - t4, rows
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="BENCHMARKS.md")
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args(argv)
-    points = GRID.points()
+def measure(points: list[Any], settings: SweepSettings, repeats: int) -> dict[str, str]:
+    """The figures of one workload (seeds per point), medians of ``repeats``."""
     serial_t: list[float] = []
     start_t: list[float] = []
     run_t: list[float] = []
@@ -84,14 +81,14 @@ def main(argv: list[str] | None = None) -> int:
     cpu_t: list[float] = []
     equal = True
     load0 = os.getloadavg()
-    for i in range(args.repeats):
-        sys.stderr.write(f"bench_sweep: repeat {i + 1}/{args.repeats}\n")
+    for i in range(repeats):
+        sys.stderr.write(f"bench_sweep: {settings.n_seeds} seeds, repeat {i + 1}/{repeats}\n")
         clear_design_cache()
         t0, c0 = time.perf_counter(), time.process_time()
-        serial = run_serial(points, SETTINGS, "montecarlo")
+        serial = run_serial(points, settings, "montecarlo")
         serial_t.append(time.perf_counter() - t0)
         cpu_t.append(time.process_time() - c0)
-        start, run, warm, close, rows = _timed_dask(points)
+        start, run, warm, close, rows = _timed_dask(points, settings)
         start_t.append(start)
         run_t.append(run)
         warm_t.append(warm)
@@ -100,9 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     med = statistics.median
     s, r = med(serial_t), med(run_t)
     total = med([a + b + c for a, b, c in zip(start_t, run_t, close_t, strict=True)])
-    table = {
+    return {
         "grid: points (m_sc x m_ca x delivery_sc x delivery_ca x controller), seeds, ticks":
-            f"{len(points)}, {SETTINGS.n_seeds}, {SETTINGS.n_ticks(0.1)}",
+            f"{len(points)}, {settings.n_seeds}, {settings.n_ticks(0.1)}",
         "serial wall time [s]": f"{s:.2f}",
         "serial CPU time of this process [s] (wall / CPU: how loaded the machine was)":
             f"{med(cpu_t):.2f}",
@@ -118,11 +115,26 @@ def main(argv: list[str] | None = None) -> int:
         "warm LocalCluster run repeats [s]": ", ".join(f"{t:.2f}" for t in warm_t),
         "load average (1 min) at start / end": f"{load0[0]:.2f} / {os.getloadavg()[0]:.2f}",
     }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="BENCHMARKS.md")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seeds", default="50,400",
+                    help="Monte-Carlo seeds per point, one workload each (default 50,400)")
+    args = ap.parse_args(argv)
+    points = GRID.points()
+    columns = [measure(points, SweepSettings(n_seeds=int(n), duration_s=SETTINGS.duration_s),
+                       args.repeats) for n in args.seeds.split(",")]
+    keys = list(columns[0])
+    table = {k: " \\| ".join(c[k] for c in columns) for k in keys}
     lines = ["<!-- sweep -->", "## netsusp sweep: serial against a 2-worker LocalCluster", "",
              f"Run {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC by "
              f"`python -m benchmarks.bench_sweep` (not part of `make bench`; kept by it). "
              f"Monte Carlo, medians of {args.repeats} alternating repeats; both runners "
-             "start with cold design caches.", "", "| figure | value |", "|---|---|"]
+             "start with cold design caches. Two workloads, separated by \\|: "
+             f"{args.seeds} seeds per point.", "", "| figure | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in table.items()]
     lines.append("<!-- /sweep -->")
     block = "\n".join(lines)

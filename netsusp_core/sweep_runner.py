@@ -505,7 +505,8 @@ def sweep_command(args: argparse.Namespace, progress: Progress | None, out: Text
     points = job.grid.points()
     where = "serially" if args.serial else (args.scheduler or
                                             f"a LocalCluster of {args.workers} workers")
-    out.write(f"sweep {job.name}: {len(points)} points ({' x '.join(job.grid.varied()) or 'one'})"
+    varied = " x ".join(job.grid.varied()) or "nothing varied"
+    out.write(f"sweep {job.name}: {len(points)} point{'s' * (len(points) != 1)} ({varied})"
               f", evaluator {evaluator}"
               f"{f', {job.settings.n_seeds} seeds' if evaluator == 'montecarlo' else ''}, "
               f"{where}\n")
@@ -525,7 +526,7 @@ def sweep_command(args: argparse.Namespace, progress: Progress | None, out: Text
                              stem=re.sub(r"[^A-Za-z0-9_.-]", "_", job.name), title=title)
     unbounded = sum(_unbounded(r) for r in rows)
     failed = sum(bool(r.result.error) for r in rows)
-    out.write(f"{len(rows)} points: {unbounded} unbounded (rho_ms >= 1 or diverged), "
+    out.write(f"{len(rows)} point{'s' * (len(rows) != 1)}: {unbounded} unbounded (rho_ms >= 1 or diverged), "
               f"{failed} failed designs\nwrote {table}"
               f"{''.join(f', {p.name}' for p in pngs)}\n")
     return 0

@@ -391,6 +391,12 @@ DEFAULT_KEY_FILE = Path("keys") / "netsusp.keys.json"
 KEY_SOURCE: Callable[[int], bytes] = secrets.token_bytes
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    report = importlib.import_module("netsusp_nodes.report")  # by name, lazily: matplotlib
+    print(f"wrote {report.regenerate(Path(args.run_dir), args.scenario)}")
+    return 0
+
+
 def _cmd_keygen(args: argparse.Namespace) -> int:
     from netsusp_core.protocol.secoc import new_key_file  # cantools, cryptography: only here
 
@@ -459,6 +465,10 @@ def build_parser() -> argparse.ArgumentParser:
     # Its options live with it (main hands them over unparsed): netsusp_nodes.monitor.
     sub.add_parser("monitor", help="live terminal dashboard of a run: MQTT telemetry or the "
                    "bus (docs/monitor.md; netsusp monitor --help)", add_help=False)
+    r = sub.add_parser("report", help="make a run folder's report.html (and run.png) again")
+    r.add_argument("run_dir", help="results/<run>/ of a bus run")
+    r.add_argument("--scenario", type=Path, help="default: RUN_DIR/scenario.toml")
+    r.set_defaults(func=_cmd_report)
     return parser
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from netsusp_core.types import AnyArray, RealArray
 
-__all__ = ["write_timeseries", "write_json", "finite_or_none"]
+__all__ = ["write_timeseries", "add_timeseries_columns", "write_json", "finite_or_none"]
 
 
 def write_timeseries(path: Path, t: RealArray, columns: Mapping[str, AnyArray]) -> Path:
@@ -36,6 +36,31 @@ def write_timeseries(path: Path, t: RealArray, columns: Mapping[str, AnyArray]) 
         for k, tk in enumerate(t):
             w.writerow([f"{tk:.6f}", *(int(a[k]) if a.dtype == bool else f"{a[k]:.9g}"
                                        for a in arrays)])
+    return path
+
+
+def add_timeseries_columns(path: Path, columns: Mapping[str, AnyArray]) -> Path:
+    """Append (or replace, by name) columns of an existing ``timeseries.csv``.
+
+    The file's other columns are kept as text, unchanged, so that adding the same columns
+    again gives the same file.  Each column has one value a row; booleans as 0/1.
+    """
+    with path.open(newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise ValueError(f"{path}: empty, expected a header row")
+    header, body = rows[0], rows[1:]
+    keep = [i for i, name in enumerate(header) if name not in columns]
+    arrays = [np.asarray(v) for v in columns.values()]
+    for name, a in zip(columns, arrays, strict=True):
+        if a.shape != (len(body),):
+            raise ValueError(f"column {name} has shape {a.shape}, {path} has {len(body)} rows")
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow([*(header[i] for i in keep), *columns])
+        for k, row in enumerate(body):
+            w.writerow([*(row[i] for i in keep),
+                        *(int(a[k]) if a.dtype == bool else f"{a[k]:.9g}" for a in arrays)])
     return path
 
 

@@ -14,10 +14,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.collections import PolyCollection  # noqa: E402
 
 from netsusp_core.types import FloatArray, RealArray  # noqa: E402
 
-__all__ = ["PANELS", "Curve", "plot_panels", "plot_comparison", "plot_histograms"]
+__all__ = ["PANELS", "Curve", "Shading", "plot_panels", "plot_comparison", "plot_histograms"]
 
 #: signal key, axis label, file name of its own figure
 PANELS = (
@@ -28,6 +29,10 @@ PANELS = (
 )
 #: (label, matplotlib style, {signal key: (N,) array}); missing keys are not drawn.
 Curve = tuple[str, Mapping[str, object], Mapping[str, FloatArray]]
+#: (label, colour, [(start [s], end [s]), ...], (bottom, top) as fractions of the panel's
+#: height): intervals shaded on every panel, e.g. an outage (full height) or one
+#: channel's dropped packets (a band).
+Shading = tuple[str, str, Sequence[tuple[float, float]], tuple[float, float]]
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -39,19 +44,40 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def plot_panels(path: Path, t: RealArray, curves: Sequence[Curve], title: str,
-                keys: Sequence[str] = ("sma", "sd", "td", "u")) -> Path:
-    """One figure, one panel per signal key, every curve that has the key."""
+                keys: Sequence[str] = ("sma", "sd", "td", "u"), *,
+                shading: Sequence[Shading] = (),
+                residual: tuple[str, Mapping[str, FloatArray]] | None = None) -> Path:
+    """One figure, one panel per signal key, every curve that has the key.
+
+    ``shading`` is drawn behind the curves of every panel; ``residual`` (y label,
+    {name: (N,) array}) adds a last panel of difference curves.
+    """
     panels = [p for p in PANELS if p[0] in keys]
-    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 2.5 * len(panels) + 0.5),
+    rows = len(panels) + (residual is not None)
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.5 * rows + 0.5 + 0.3 * bool(shading)),
                              sharex=True, squeeze=False)
-    for ax, (key, label, _) in zip(axes[:, 0], panels, strict=True):
+    for ax, (key, label, _) in zip(axes[:, 0], panels, strict=False):
         for name, style, data in curves:
             if key in data:
                 ax.plot(t, data[key], label=name, **style)
         ax.set_ylabel(label, fontsize=8)
         ax.grid(True, alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[0, 0].set_title(title, fontsize=9)
+    if residual is not None:
+        ax = axes[-1, 0]
+        for i, (name, values) in enumerate(residual[1].items()):
+            ax.plot(t, values, label=name, lw=0.9, color=f"C{i + 2}")
+        ax.set_ylabel(residual[0], fontsize=8)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=len(residual[1]))
+    for label, colour, spans, (bottom, top) in shading:
+        boxes = [[(a, bottom), (b, bottom), (b, top), (a, top)] for a, b in spans]
+        for ax in axes[:, 0]:  # one collection a kind: x in data, y in panel fractions
+            ax.add_collection(PolyCollection(
+                boxes, facecolors=colour, alpha=0.25, linewidths=0, zorder=0,
+                transform=ax.get_xaxis_transform(), label=label if ax is axes[0, 0] else None))
+    axes[0, 0].legend(loc="lower center", bbox_to_anchor=(0.5, 1.02), fontsize=7, ncol=4,
+                      frameon=False)
+    fig.suptitle(title, fontsize=9)
     axes[-1, 0].set_xlabel("t [s]")
     return _save(fig, path)
 

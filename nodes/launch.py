@@ -263,7 +263,8 @@ def run(args: argparse.Namespace) -> int:
             return rc
         if rc != 0 and not (run_dir / "plant.json").exists():
             return _failed(run_dir, rc)
-        return _finish(scenario, run_dir, str(tier), started, phases, inner_started, rc)
+        return _finish(scenario, run_dir, str(tier), started, phases, inner_started, rc,
+                       source=Path(args.scenario))
     configs = _configs(args, tier, scenario)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "launch.json").unlink(missing_ok=True)  # an earlier run's: not yet ended
@@ -277,7 +278,8 @@ def run(args: argparse.Namespace) -> int:
         return rc
     if rc != 0 and not (run_dir / "plant.json").exists():
         return _failed(run_dir, rc)
-    return _finish(scenario, run_dir, key, started, phases, status=rc)
+    return _finish(scenario, run_dir, key, started, phases, status=rc,
+                   source=Path(args.scenario))
 
 
 def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
@@ -397,17 +399,21 @@ def _failed(run_dir: Path, status: int) -> int:
 
 def _finish(scenario: Scenario, run_dir: Path, key: str, started: float,
             phases: supervise.PhaseTimes, launched: float | None = None,
-            status: int = 0) -> int:
-    """On the host: the offline prediction, the report, the plots, the verdict.  A run
-    that ended early (``status`` != 0) is reported over the ticks it did, marked."""
+            status: int = 0, source: Path | None = None) -> int:
+    """On the host: the offline prediction, the report, the plots, report.html, the
+    verdict.  A run that ended early (``status`` != 0) is reported over the ticks it did,
+    marked.  ``source``: the scenario file, copied into the run folder (``netsusp
+    report`` reads it there)."""
     from . import report  # matplotlib and the simulator: only where the report is made
 
     t0 = time.monotonic()
     print(f"netsusp: offline prediction and plots on the host"
           f"{phases.about('prediction_s')}", flush=True)
     try:
+        if source is not None:
+            report.save_scenario(run_dir, source)
         result, prediction = report.collect(scenario, run_dir)
-        report.write(run_dir, result, prediction)
+        report.write(run_dir, result, prediction, scenario)
     except (OSError, NetsuspError, KeyError, ValueError) as exc:  # a node's report is bad
         print(f"netsusp-run: error: the run's reports in {run_dir}: {exc}", file=sys.stderr)
         return 1
@@ -415,7 +421,8 @@ def _finish(scenario: Scenario, run_dir: Path, key: str, started: float,
     sys.stdout.write(report.table(result))
     if result.interrupted:
         print(f"netsusp: partial run: {result.ticks_done} of {scenario.n_ticks} ticks "
-              f"(metrics.json says \"interrupted\": true); exit {status or 1}")
+              f"(metrics.json says \"interrupted\": true); exit {status or 1}; wrote "
+              f"{run_dir / 'report.html'}")
         return status or 1
     timing = _timing(run_dir, started, finish_s, launched)
     if timing:
@@ -423,13 +430,11 @@ def _finish(scenario: Scenario, run_dir: Path, key: str, started: float,
                                      timing.items()))
     phases.save(prediction_s=finish_s, **({"vm__boot_s": timing.get("into_the_vm")}
                                            if key == "vm" else {}))
-    print(f"wrote {run_dir}/: bus.log metrics.json timeseries.csv run.png"
-          f"{' timing.json timing.png' if result.verdict else ''} and node logs")
     if result.verdict is not None:
         print(result.verdict.line())
-        if not result.verdict.kept_time:
-            return EXIT_LATE
-    return 0
+    print(f"wrote {run_dir}/: report.html bus.log metrics.json timeseries.csv run.png"
+          f"{' timing.json timing.png' if result.verdict else ''} and node logs")
+    return EXIT_LATE if result.verdict is not None and not result.verdict.kept_time else 0
 
 
 def _timing(run_dir: Path, started: float, finish_s: float,

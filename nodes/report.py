@@ -5,7 +5,11 @@ The bus run's PDS is counted by the receiving nodes -- releases at which buffer 
 by the simulator's buffers from the drawn fates: two independent counts that a lost,
 misrouted or wrongly rejected frame would make differ.  A realtime run also gets its
 timing histograms (``timing.json``, ``timing.png``) and a :class:`Verdict` against the
-scenario's ``[realtime]`` limits.
+scenario's ``[realtime]`` limits.  Every run gets per-tick delivered/held/late flags per
+channel in ``timeseries.csv`` (read from bus.log: :func:`buslog.channel_flags`), ``run.png``
+(the bus run, the offline prediction and the passive suspension, faults shaded) and
+``report.html`` (:mod:`.report_html`), all from the run folder's files, so that
+``netsusp report RUN_DIR`` makes them again.
 """
 
 from __future__ import annotations
@@ -20,14 +24,15 @@ from typing import Any
 import numpy as np
 
 from netsusp_core.design import ControllerName
-from netsusp_core.files import write_json
+from netsusp_core.errors import ParameterError
+from netsusp_core.files import add_timeseries_columns, write_json
 from netsusp_core.loop import RoadInformation
 from netsusp_core.metrics import RunMetrics
-from netsusp_core.plots import plot_histograms, plot_panels
-from netsusp_core.prediction import offline_prediction
+from netsusp_core.plots import Shading, plot_histograms, plot_panels
+from netsusp_core.prediction import offline_prediction, passive_prediction
 from netsusp_core.protocol import Codec, KeyRing, Security
 from netsusp_core.protocol.secoc import read_key_file
-from netsusp_core.scenario import Mode, Scenario
+from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
 from netsusp_core.simulator import BatchResult
 
 from . import buslog
@@ -37,11 +42,18 @@ from .injector import InjectorReport
 from .plant import PlantReport
 from .sensor import SensorReport
 
-__all__ = ["SCHEMA_VERSION", "Check", "Verdict", "RunResult", "collect", "write", "table"]
+__all__ = ["SCHEMA_VERSION", "Check", "Verdict", "RunResult", "collect", "write", "table",
+           "SCENARIO_FILE", "save_scenario", "intervals", "REFERENCE_BITRATES", "regenerate"]
 
-#: Version of the ``metrics.json`` layout.
-SCHEMA_VERSION = 2
+#: Version of the ``metrics.json`` layout (3: passive, channels, bus_load added).
+SCHEMA_VERSION = 3
 FIGURES = ("pds", "sma", "sd", "td", "u_rms", "j")
+#: The scenario of the run, copied into its folder (``netsusp report`` reads it).
+SCENARIO_FILE = "scenario.toml"
+#: Bit rates [bit/s] for the bus-load figures when the run's bus has none of its own
+#: (virtual, udp_multicast, vcan): docs/protocol.md's reference rates.
+REFERENCE_BITRATES = {FrameFormat.CLASSIC: (500_000.0, None),
+                      FrameFormat.FD: (500_000.0, 2_000_000.0)}
 
 
 @dataclass(frozen=True)
@@ -111,6 +123,21 @@ class RunResult:
     #: Frames that were on the bus and are missing from bus.log (the recorder fell
     #: behind), per message (buslog.missing_frames); empty when the log is whole.
     bus_log_missing: dict[str, int] = dataclasses.field(default_factory=dict)
+    #: The passive suspension on the run's road over the same ticks (S = 1, u = 0).
+    passive: RunMetrics | None = None
+    #: Per channel the bus's releases: counts of ticks released, delivered, held, late
+    #: (and, lockstep, whether the plant's own ca_fresh record agrees tick for tick).
+    channels: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    #: Per recorded bus: frames, span, frames/s, bus time at the bit rates used.
+    bus_load: dict[str, dict[str, float | None]] = dataclasses.field(default_factory=dict)
+    #: Per channel the ticks at which a forwarded (RX) frame was rejected (corrupted).
+    rejected_packet_ticks: dict[str, list[int]] = dataclasses.field(default_factory=dict)
+    #: The per-tick flags themselves (timeseries.csv, not metrics.json).
+    flags: dict[str, buslog.ChannelFlags] = dataclasses.field(default_factory=dict,
+                                                              repr=False, compare=False)
+    #: The passive suspension's trajectories (run.png; not metrics.json).
+    passive_run: BatchResult | None = dataclasses.field(default=None, repr=False,
+                                                        compare=False)
 
     @property
     def max_relative_difference(self) -> float:
@@ -118,7 +145,12 @@ class RunResult:
         return max(finite, default=math.nan)  # a lost node: its figures are unknown
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
+        out = asdict(dataclasses.replace(self, flags={}, passive_run=None))
+        del out["flags"], out["passive_run"]
+        if self.passive is not None:
+            out["reduction_vs_passive_percent"] = {
+                k: reduction(getattr(self.bus, k), getattr(self.passive, k))
+                for k in ("sma", "sd", "td", "j")}
         for name in ("plant", "controller_node", "sensor", "injector"):
             node = getattr(self, name)
             out[name] = None if node is None else node.to_json()
@@ -126,6 +158,19 @@ class RunResult:
             out["verdict"] = {"kept_time": self.verdict.kept_time,
                               "checks": [{**asdict(c), "ok": c.ok} for c in self.verdict.checks]}
         return {"schema": SCHEMA_VERSION, **out}
+
+
+def reduction(value: float, passive: float) -> float:
+    """Percentage reduction against the passive suspension: 100 (passive - value) / passive."""
+    return 100.0 * (passive - value) / passive if passive else math.nan
+
+
+def save_scenario(run_dir: Path, source: Path) -> None:
+    """Copy the run's scenario file into its folder (``SCENARIO_FILE``)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    text = source.read_text(encoding="utf-8")
+    if (run_dir / SCENARIO_FILE).resolve() != source.resolve():
+        (run_dir / SCENARIO_FILE).write_text(text, encoding="utf-8")
 
 
 def _read(run_dir: Path, name: str, cls: Any, *, required: bool = True) -> Any:
@@ -176,6 +221,28 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
     codec = _reader(scenario, launch.get("keys"))
     latency = (buslog.message_latencies(frames, codec, scenario.sample_period_s)
                if realtime else {})
+    passive_run = _first_ticks(passive_prediction(scenario), done)
+    flags = buslog.channel_flags(frames, codec, done, {
+        "sensor_to_controller": scenario.m_sc, "controller_to_actuator": scenario.m_ca},
+        realtime=realtime)
+    channels = {}
+    ca_fresh = _plant_column(run_dir, "ca_fresh", done)
+    for key, f in flags.items():
+        channels[key] = {"released": int(f.released.sum()), "delivered": int(f.delivered.sum()),
+                         "held": int(f.held.sum()), "late": int(f.late.sum())}
+    if ca_fresh is not None:  # the plant's own record of buffer 2, beside the bus's
+        channels["controller_to_actuator"]["ticks_differing_from_plant_record"] = int(
+            np.count_nonzero(ca_fresh != flags["controller_to_actuator"].delivered))
+    bitrate, data_bitrate = launch.get("bitrate"), launch.get("data_bitrate")
+    if bitrate is None:
+        bitrate, data_bitrate = REFERENCE_BITRATES[scenario.frame_format]
+    load = {bus: {"frames": b.frames, "span_s": b.span_s, "frames_per_tick": b.frames_per_tick,
+                  "frames_per_s": b.frames_per_s, "bitrate": b.bitrate,
+                  "data_bitrate": b.data_bitrate,
+                  "percent_at_period": b.percent_at_period(scenario.sample_period_s),
+                  "percent_as_run": b.percent_as_run,
+                  "bitrate_is_reference": float("bitrate" not in launch)}
+            for bus, b in buslog.bus_load(frames, done, bitrate, data_bitrate).items()}
     result = RunResult(
         scenario.name, scenario.mode, scenario.controller, scenario.road_information,
         scenario.seed, bus, offline, rel, plant, controller,
@@ -184,8 +251,41 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
         buslog.frames_per_tick(frames, plant.ticks), latency,
         verdict(scenario, plant, controller, rel["j"]) if realtime else None,
         interrupted, done, tuple(launch.get("restarts", ())),
-        buslog.missing_frames(frames, codec))
+        buslog.missing_frames(frames, codec),
+        passive_run.metrics(scenario.weights)[0], channels, load,
+        buslog.rejected_packet_ticks(frames, codec), flags, passive_run)
     return result, prediction
+
+
+def regenerate(run_dir: Path, scenario_path: Path | None = None) -> Path:
+    """``netsusp report RUN_DIR``: collect and write again from the folder's files alone.
+
+    The scenario is the copy the launcher left (:data:`SCENARIO_FILE`) unless given.
+    Raises NetsuspError (a ValueError) naming what is missing.
+    """
+    path = scenario_path or run_dir / SCENARIO_FILE
+    if not (run_dir / "plant.json").exists():
+        raise ParameterError(f"run_dir {run_dir}: no plant.json (not a bus run's folder, or the "
+                           "run failed before the plant reported)")
+    if not path.exists():
+        raise ParameterError(f"--scenario {path}: no such file (runs before report.html "
+                           "existed have no scenario.toml: give the scenario file)")
+    scenario = load_scenario(path)
+    result, prediction = collect(scenario, run_dir)
+    write(run_dir, result, prediction, scenario)
+    return run_dir / "report.html"
+
+
+def _plant_column(run_dir: Path, name: str, n: int) -> Any:
+    """One column of the plant's timeseries.csv as bool (None if absent)."""
+    try:
+        data = np.atleast_1d(np.genfromtxt(run_dir / "timeseries.csv", delimiter=",",
+                                           names=True))
+    except (OSError, ValueError):
+        return None
+    if data.dtype.names is None or name not in data.dtype.names or len(data) < n:
+        return None
+    return data[name][:n] != 0
 
 
 def _reader(scenario: Scenario, keys: str | None) -> Codec:
@@ -206,21 +306,90 @@ def _first_ticks(prediction: BatchResult, n: int) -> BatchResult:
     return dataclasses.replace(prediction, **cut)
 
 
-def write(run_dir: Path, result: RunResult, prediction: BatchResult) -> None:
-    """metrics.json and run.png (the bus run with the offline prediction drawn over it);
-    for a realtime run timing.json and timing.png (latency and lateness histograms)."""
+#: Shading of run.png per interval kind: colour, (bottom, top) fraction of each panel.
+SHADING = {
+    "outage": ("tab:red", (0.0, 1.0)),
+    "fail-safe": ("tab:purple", (0.0, 1.0)),
+    "recovering": ("thistle", (0.0, 1.0)),
+    "dropped sensor_to_controller": ("tab:orange", (0.92, 1.0)),
+    "late sensor_to_controller": ("saddlebrown", (0.92, 1.0)),
+    "dropped controller_to_actuator": ("tab:green", (0.84, 0.92)),
+    "late controller_to_actuator": ("darkgreen", (0.84, 0.92)),
+    "corrupted frame rejected": ("black", (0.0, 0.05)),
+}
+
+
+def _runs(mask: Any, period_s: float) -> list[tuple[float, float]]:
+    """Maximal runs of True ticks as [k T, (j + 1) T) intervals [s]."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]])))
+    return [(float(a * period_s), float(b * period_s)) for a, b in zip(edges[::2], edges[1::2],
+                                                                      strict=True)]
+
+
+def intervals(scenario: Scenario, result: RunResult, actuator_mode: Any
+              ) -> dict[str, list[tuple[float, float]]]:
+    """What run.png and report.html shade, per kind (keys of :data:`SHADING`) [s].
+
+    ``outage``: the scenario's scheduled outages (packets sent inside are lost), cut to
+    the ticks run; ``dropped``/``late`` per channel: ticks the bus shows buffer holds /
+    late packets (:func:`buslog.channel_flags`); ``fail-safe``/``recovering``: the
+    plant's ``actuator_mode`` 1 / 2; ``corrupted frame rejected``: the ticks at which a
+    forwarded frame failed the receiver's check.
+    """
+    T, end = scenario.sample_period_s, result.ticks_done * scenario.sample_period_s
+    out: dict[str, list[tuple[float, float]]] = {k: [] for k in SHADING}
+    for key in buslog.CHANNELS:
+        for o in getattr(scenario, key).model.outages:
+            if o.start_s < end:
+                out["outage"].append((o.start_s, min(o.end_s, end)))
+        if key in result.flags:
+            out[f"dropped {key}"] = _runs(result.flags[key].held, T)
+            out[f"late {key}"] = _runs(result.flags[key].late, T)
+    mode = np.asarray(actuator_mode)
+    out["fail-safe"], out["recovering"] = _runs(mode == 1, T), _runs(mode == 2, T)
+    ticks = sorted({k for v in result.rejected_packet_ticks.values() for k in v})
+    out["corrupted frame rejected"] = [(k * T, (k + 1) * T) for k in ticks]
+    out["outage"] = sorted(set(out["outage"]))
+    return out
+
+
+def write(run_dir: Path, result: RunResult, prediction: BatchResult, scenario: Scenario) -> None:
+    """metrics.json; the per-tick channel flags into timeseries.csv; run.png (the bus run,
+    the offline prediction dashed over it, the passive suspension, the faults shaded, a
+    residual panel); for a realtime run timing.json and timing.png (latency and lateness
+    histograms); report.html with all of it."""
+    from . import report_html  # noqa: PLC0415 (its own module: the page)
+
     write_json(run_dir / "metrics.json", result.to_json())
-    data = np.atleast_1d(np.genfromtxt(run_dir / "timeseries.csv", delimiter=",", names=True))
+    ts = run_dir / "timeseries.csv"
+    add_timeseries_columns(ts, {f"{key}_{what}": getattr(f, what)
+                                for key, f in result.flags.items()
+                                for what in ("delivered", "held", "late")})
+    data = np.atleast_1d(np.genfromtxt(ts, delimiter=",", names=True))
     bus = {"sma": data["sma_m_s2"], "sd": data["sd_m"], "td": data["td_m"],
            "u": data["u_applied_n"]}
     y, n = prediction.y[0], len(data["t_s"])
     offline = {"sma": y[:n, 0], "sd": y[:n, 1], "td": y[:n, 2], "u": prediction.u_applied[0, :n]}
+    passive_run = result.passive_run or passive_prediction(scenario)
+    yp = passive_run.y[0]
+    passive = {"sma": yp[:n, 0], "sd": yp[:n, 1], "td": yp[:n, 2], "u": np.zeros(n)}
+    spans = intervals(scenario, result, data["actuator_mode"] if "actuator_mode" in (
+        data.dtype.names or ()) else np.zeros(n))
+    shading: list[Shading] = [(k, *SHADING[k][:1], v, SHADING[k][1]) for k, v in spans.items()
+                              if v]
+    residual = {f"{k.upper()}": (bus[k] - offline[k]) / max(float(np.abs(offline[k]).max()),
+                                                           1e-300)
+                for k in ("sma", "sd", "td", "u")}
     plot_panels(run_dir / "run.png", data["t_s"], [
-        ("bus run", {"lw": 1.6, "color": "C0"}, bus),
-        ("offline prediction", {"lw": 0.8, "color": "C1", "ls": "--"}, offline),
-    ], f"bus run {result.scenario}: {result.mode}, controller {result.controller}")
+        ("passive suspension", {"lw": 1.0, "color": "0.55"}, passive),
+        ("bus run", {"lw": 1.8, "color": "C0"}, bus),
+        ("offline prediction", {"lw": 0.9, "color": "C1", "ls": (0, (4, 3))}, offline),
+    ], f"{result.scenario}: {result.mode}, controller {result.controller}"
+       f"{' (PARTIAL RUN)' if result.interrupted else ''}", shading=shading,
+        residual=("(bus - offline) / max|offline|", residual))
     if result.mode is Mode.REALTIME:
         _write_timing(run_dir, result)
+    report_html.write_html(run_dir, scenario, result, spans)
 
 
 def _write_timing(run_dir: Path, result: RunResult) -> None:

@@ -129,7 +129,7 @@ class RunResult:
     #: (and, lockstep, whether the plant's own ca_fresh record agrees tick for tick).
     channels: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
     #: Per recorded bus: frames, span, frames/s, bus time at the bit rates used.
-    bus_load: dict[str, dict[str, float | None]] = dataclasses.field(default_factory=dict)
+    bus_load: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     #: Per channel the ticks at which a forwarded (RX) frame was rejected (corrupted).
     rejected_packet_ticks: dict[str, list[int]] = dataclasses.field(default_factory=dict)
     #: The per-tick flags themselves (timeseries.csv, not metrics.json).
@@ -241,7 +241,7 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
                   "data_bitrate": b.data_bitrate,
                   "percent_at_period": b.percent_at_period(scenario.sample_period_s),
                   "percent_as_run": b.percent_as_run,
-                  "bitrate_is_reference": float("bitrate" not in launch)}
+                  "bitrate_is_reference": "bitrate" not in launch}
             for bus, b in buslog.bus_load(frames, done, bitrate, data_bitrate).items()}
     result = RunResult(
         scenario.name, scenario.mode, scenario.controller, scenario.road_information,

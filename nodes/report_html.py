@@ -209,7 +209,7 @@ def _intervals(spans: Mapping[str, list[tuple[float, float]]]) -> str:
         colour = to_hex(SHADING.get(kind, ("white",))[0])  # matplotlib's names -> CSS
         rows.append([f'<td><span style="background:{colour};opacity:0.5">&nbsp;&nbsp;&nbsp;'
                      f"</span> {_e(kind)}</td>",
-                     _cell(len(v), "{:.0f}"), _cell(sum(b - a for a, b in v), "{:.1f}"),
+                     _cell(len(v), "{:.0f}"), _cell(sum(b - a for a, b in v), "{:.3g}"),
                      f"<td style='text-align:left'>{_e(shown or '–')}</td>"])
     data = json.dumps({k: [[a, b] for a, b in v] for k, v in spans.items()}, sort_keys=True)
     return (_table(["shaded in run.png", "intervals", "total [s]", "intervals [s]"], rows,

@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib import image
+from report_run import make_run_dir
 
 from netsusp_core.cli import main as netsusp
 from netsusp_core.prediction import offline_prediction, passive_prediction
 from netsusp_core.scenario import Scenario, load_scenario
 from netsusp_core.simulator import draw_realisation
-from report_run import make_run_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 FAULTS_DEMO = ROOT / "scenarios" / "faults_demo.toml"
@@ -199,3 +199,19 @@ def test_chromium_renders_the_page(run_dir: Path, tmp_path: Path) -> None:
     # the embedded figure rendered: the blue of the bus run is on the page
     blue = (pixels[..., 2] > 0.6) & (pixels[..., 0] < 0.3)
     assert blue.sum() > 500
+
+
+def test_a_realtime_run_gets_its_histograms_and_flags_from_time_stamps(tmp_path: Path) -> None:
+    run_dir = make_run_dir(ROOT / "tests" / "data" / "scenarios_valid" / "realtime_strict.toml",
+                           tmp_path / "realtime")
+    assert netsusp(["report", str(run_dir)]) == 0
+    page, text = _page(run_dir), (run_dir / "report.html").read_text(encoding="utf-8")
+    assert len(page.refs) == 2 and 'alt="latency and lateness histograms"' in text
+    assert 'id="latency"' in text and "realtime verdict" in text
+    ts = _columns(run_dir / "timeseries.csv")
+    for key in CHANNELS:  # the definitions' own constraints (timing decides the values)
+        delivered, held, late = (ts[f"{key}_{w}"].astype(bool) for w in ("delivered", "held",
+                                                                         "late"))
+        assert not (delivered & held).any() and not (late & ~held).any() and delivered.any()
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert set(metrics["channels"]) == set(CHANNELS) and metrics["bus_load"]

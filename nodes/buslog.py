@@ -53,7 +53,8 @@ from netsusp_core.protocol.busload import frame_time_s
 from netsusp_core.types import BoolArray
 
 __all__ = ["read", "frames_per_tick", "message_latencies", "missing_frames", "CHANNELS",
-           "ChannelFlags", "channel_flags", "rejected_packet_ticks", "BusLoad", "bus_load"]
+           "ChannelFlags", "channel_flags", "rejected_packet_ticks", "deadline_misses",
+           "BusLoad", "bus_load"]
 
 #: The two network channels, by their scenario keys.
 CHANNELS = ("sensor_to_controller", "controller_to_actuator")
@@ -282,6 +283,35 @@ def rejected_packet_ticks(frames: list[can.Message], codec: Codec) -> dict[str, 
             out["sensor_to_controller"].append(last_sync)
         elif result.message.startswith("ACTUATOR_CMD"):
             out["controller_to_actuator"].append(last_sync)
+    return out
+
+
+def deadline_misses(frames: list[can.Message], codec: Codec, period_s: float,
+                    n_ticks: int) -> dict[str, BoolArray]:
+    """Realtime: the ticks whose gate the bus shows opened more than T/2 late, (K,) bool.
+
+    ``plant``: SYNC(k) later than ``t0 + k T + T/2`` (t0 as in the module docstring);
+    ``controller``: its first ACTUATOR_CMD_TX(k) later than ``t(SYNC(k)) + T/2 + T/2``
+    (its gate is half a sample after SYNC(k)).  The nodes count their own misses on
+    their own clocks (the reports); these are the same events as the recorder's time
+    stamps show them, so that they can be drawn where they happened.
+    """
+    sync: dict[int, float] = {}
+    command: dict[int, float] = {}
+    for _, t, _, _, rec, stamp, identity in _decoded(frames, codec):
+        if isinstance(rec, SyncRecord):
+            sync.setdefault(stamp, t)
+        elif isinstance(rec, ActuatorCommand) and identity is Identity.TX:
+            command.setdefault(stamp, t)
+    out = {"plant": np.zeros(n_ticks, dtype=bool), "controller": np.zeros(n_ticks, dtype=bool)}
+    if not sync:
+        return out
+    t0 = min(t - k * period_s for k, t in sync.items())
+    for k, t in sync.items():
+        if 0 <= k < n_ticks:
+            out["plant"][k] = t - (t0 + k * period_s) > period_s / 2
+            if k in command:
+                out["controller"][k] = command[k] - (t + period_s / 2) > period_s / 2
     return out
 
 

@@ -135,6 +135,10 @@ class RunResult:
     #: The per-tick flags themselves (timeseries.csv, not metrics.json).
     flags: dict[str, buslog.ChannelFlags] = dataclasses.field(default_factory=dict,
                                                               repr=False, compare=False)
+    #: Realtime: per node (plant, controller) the ticks whose gate the bus shows more
+    #: than T/2 late (buslog.deadline_misses; run.png, not metrics.json).
+    deadline_missed: dict[str, Any] = dataclasses.field(default_factory=dict, repr=False,
+                                                        compare=False)
     #: The passive suspension's trajectories (run.png; not metrics.json).
     passive_run: BatchResult | None = dataclasses.field(default=None, repr=False,
                                                         compare=False)
@@ -145,8 +149,11 @@ class RunResult:
         return max(finite, default=math.nan)  # a lost node: its figures are unknown
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(dataclasses.replace(self, flags={}, passive_run=None))
-        del out["flags"], out["passive_run"]
+        out = asdict(dataclasses.replace(self, flags={}, passive_run=None, deadline_missed={}))
+        del out["flags"], out["passive_run"], out["deadline_missed"]
+        if self.mode is Mode.REALTIME:
+            out["deadline_misses_on_bus"] = {n: int(np.count_nonzero(v))
+                                             for n, v in self.deadline_missed.items()}
         if self.passive is not None:
             out["reduction_vs_passive_percent"] = {
                 k: reduction(getattr(self.bus, k), getattr(self.passive, k))
@@ -221,7 +228,9 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
     codec = _reader(scenario, launch.get("keys"))
     latency = (buslog.message_latencies(frames, codec, scenario.sample_period_s)
                if realtime else {})
-    passive_run = _first_ticks(passive_prediction(scenario), done)
+    # the passive suspension over the ticks done only (its road depends on the seed alone)
+    passive_run = passive_prediction(dataclasses.replace(
+        scenario, duration_s=max(1, done) * scenario.sample_period_s))
     flags = buslog.channel_flags(frames, codec, done, {
         "sensor_to_controller": scenario.m_sc, "controller_to_actuator": scenario.m_ca},
         realtime=realtime)
@@ -253,7 +262,9 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
         interrupted, done, tuple(launch.get("restarts", ())),
         buslog.missing_frames(frames, codec),
         passive_run.metrics(scenario.weights)[0], channels, load,
-        buslog.rejected_packet_ticks(frames, codec), flags, passive_run)
+        buslog.rejected_packet_ticks(frames, codec), flags=flags, passive_run=passive_run,
+        deadline_missed=buslog.deadline_misses(frames, codec, scenario.sample_period_s, done)
+        if realtime else {})
     return result, prediction
 
 
@@ -316,6 +327,8 @@ SHADING = {
     "dropped controller_to_actuator": ("tab:green", (0.84, 0.92)),
     "late controller_to_actuator": ("darkgreen", (0.84, 0.92)),
     "corrupted frame rejected": ("black", (0.0, 0.05)),
+    "deadline miss plant": ("tab:red", (0.05, 0.10)),
+    "deadline miss controller": ("tab:blue", (0.05, 0.10)),
 }
 
 
@@ -334,7 +347,8 @@ def intervals(scenario: Scenario, result: RunResult, actuator_mode: Any
     the ticks run; ``dropped``/``late`` per channel: ticks the bus shows buffer holds /
     late packets (:func:`buslog.channel_flags`); ``fail-safe``/``recovering``: the
     plant's ``actuator_mode`` 1 / 2; ``corrupted frame rejected``: the ticks at which a
-    forwarded frame failed the receiver's check.
+    forwarded frame failed the receiver's check; realtime only, ``deadline miss <node>``:
+    the ticks whose gate the bus shows more than T/2 late (:func:`buslog.deadline_misses`).
     """
     T, end = scenario.sample_period_s, result.ticks_done * scenario.sample_period_s
     out: dict[str, list[tuple[float, float]]] = {k: [] for k in SHADING}
@@ -350,6 +364,11 @@ def intervals(scenario: Scenario, result: RunResult, actuator_mode: Any
     ticks = sorted({k for v in result.rejected_packet_ticks.values() for k in v})
     out["corrupted frame rejected"] = [(k * T, (k + 1) * T) for k in ticks]
     out["outage"] = sorted(set(out["outage"]))
+    for node in ("plant", "controller"):
+        if result.mode is Mode.REALTIME:
+            out[f"deadline miss {node}"] = _runs(result.deadline_missed.get(node, ()), T)
+        else:  # lockstep has no deadlines
+            del out[f"deadline miss {node}"]
     return out
 
 

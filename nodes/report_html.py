@@ -243,7 +243,8 @@ def page(run_dir: Path, scenario: Scenario, result: RunResult,
         "scheduled outages (red), actuator fail-safe (purple) and recovery (light purple); "
         "bands at the top: ticks the sensor→controller (orange) and controller→actuator "
         "(green) buffers held, darker where the packet came late; at the bottom: ticks "
-        "at which a corrupted frame was rejected.</p>",
+        "at which a corrupted frame was rejected and, in realtime runs, ticks whose plant "
+        "(red) or controller (blue) gate the bus shows more than T/2 late.</p>",
         _image(run_dir / "run.png", "bus run, offline prediction, passive suspension"),
         _intervals(spans),
         "<h2>Metrics</h2>",

@@ -150,6 +150,7 @@ def test_shading_is_the_outage_schedule_the_holds_and_the_fail_safe(
         run_dir: Path, scenario: Scenario) -> None:
     spans, ref, T = _page(run_dir).intervals, offline_prediction(scenario), 0.1
     assert spans["outage"] == [[12.0, 14.0]]  # faults_demo's sensor outage
+    assert not any(k.startswith("deadline") for k in spans)  # lockstep has no deadlines
     for key, fresh, m in (("sensor_to_controller", ref.fresh_sc[0], scenario.m_sc),
                           ("controller_to_actuator", ref.fresh_ca[0], scenario.m_ca)):
         held = ~fresh & (np.arange(scenario.n_ticks) >= m)
@@ -215,3 +216,7 @@ def test_a_realtime_run_gets_its_histograms_and_flags_from_time_stamps(tmp_path:
         assert not (delivered & held).any() and not (late & ~held).any() and delivered.any()
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert set(metrics["channels"]) == set(CHANNELS) and metrics["bus_load"]
+    # deadline misses drawn where the bus shows them, as many as there are
+    for node, n in metrics["deadline_misses_on_bus"].items():
+        spans = page.intervals[f"deadline miss {node}"]
+        assert round(sum(b - a for a, b in spans) / 0.02) == n

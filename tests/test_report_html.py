@@ -15,6 +15,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -220,3 +221,25 @@ def test_a_realtime_run_gets_its_histograms_and_flags_from_time_stamps(tmp_path:
     for node, n in metrics["deadline_misses_on_bus"].items():
         spans = page.intervals[f"deadline miss {node}"]
         assert round(sum(b - a for a, b in spans) / 0.02) == n
+
+
+def test_the_launcher_writes_the_report_and_names_it_last(tmp_path: Path) -> None:
+    """Four processes on the udp tier, the injector a gateway between two buses (each
+    FAULT_STATS then on both): the flags still equal the prediction tick for tick."""
+    source = ROOT / "tests" / "data" / "scenarios_valid" / "virtual_faults.toml"
+    p = subprocess.run([sys.executable, "-m", "netsusp_nodes.launch", "--scenario", str(source),
+                        "--transport", "udp", "--gateway-channel", "udp1", "--results",
+                        str(tmp_path), "--run-id", "run"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert p.returncode == 0, p.stderr + p.stdout[-2000:]
+    run = tmp_path / "run"
+    assert "report.html" in p.stdout.strip().splitlines()[-1]
+    assert (run / "report.html").exists()
+    assert (run / "scenario.toml").read_bytes() == source.read_bytes()
+    scenario, ts = load_scenario(source), _columns(run / "timeseries.csv")
+    ref = offline_prediction(scenario)
+    np.testing.assert_array_equal(ts["sensor_to_controller_delivered"], ref.fresh_sc[0])
+    np.testing.assert_array_equal(ts["controller_to_actuator_delivered"], ref.fresh_ca[0])
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert sum(ts[f"{k}_held"].sum() for k in CHANNELS) == metrics["bus"]["pds"] > 0
+    assert set(metrics["bus_load"]) == {"udp0", "udp1"}

@@ -272,15 +272,15 @@ def regenerate(run_dir: Path, scenario_path: Path | None = None) -> Path:
     """``netsusp report RUN_DIR``: collect and write again from the folder's files alone.
 
     The scenario is the copy the launcher left (:data:`SCENARIO_FILE`) unless given.
-    Raises NetsuspError (a ValueError) naming what is missing.
+    Raises ParameterError (a NetsuspError and ValueError) naming what is missing.
     """
     path = scenario_path or run_dir / SCENARIO_FILE
     if not (run_dir / "plant.json").exists():
-        raise ParameterError(f"run_dir {run_dir}: no plant.json (not a bus run's folder, or the "
-                           "run failed before the plant reported)")
+        raise ParameterError(f"run_dir {run_dir}: no plant.json (not a bus run's folder, or "
+                             "the run failed before the plant reported)")
     if not path.exists():
         raise ParameterError(f"--scenario {path}: no such file (runs before report.html "
-                           "existed have no scenario.toml: give the scenario file)")
+                             "existed have no scenario.toml: give the scenario file)")
     scenario = load_scenario(path)
     result, prediction = collect(scenario, run_dir)
     write(run_dir, result, prediction, scenario)

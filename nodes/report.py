@@ -45,8 +45,9 @@ from .sensor import SensorReport
 __all__ = ["SCHEMA_VERSION", "Check", "Verdict", "RunResult", "collect", "write", "table",
            "SCENARIO_FILE", "save_scenario", "intervals", "REFERENCE_BITRATES", "regenerate"]
 
-#: Version of the ``metrics.json`` layout (3: passive, channels, bus_load added).
-SCHEMA_VERSION = 3
+#: Version of the ``metrics.json`` layout (keys added since -- passive, channels,
+#: bus_load, ... -- leave it at 2: a reader of 2 finds everything it knew).
+SCHEMA_VERSION = 2
 FIGURES = ("pds", "sma", "sd", "td", "u_rms", "j")
 #: The scenario of the run, copied into its folder (``netsusp report`` reads it).
 SCENARIO_FILE = "scenario.toml"

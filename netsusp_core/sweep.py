@@ -54,7 +54,7 @@ import numpy as np
 
 from netsusp_core.channels import ChannelModel, GilbertElliott, check_probability
 from netsusp_core.design import DESIGNS, ControlLaw, NetworkedSystem, design
-from netsusp_core.errors import NetsuspError, ParameterError, SolverError
+from netsusp_core.errors import ParameterError, SolverError
 from netsusp_core.metrics import summarise
 from netsusp_core.plant import discretise
 from netsusp_core.road import ISO_8608_CLASSES, RoadParameters, exosystem

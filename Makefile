@@ -7,7 +7,7 @@ SCENARIO ?= scenarios/table2_a.toml
 TRANSPORT ?=
 STAMP   := $(VENV)/.installed
 
-.PHONY: all venv install test test-fast lint typecheck bench run tables clean
+.PHONY: all venv install test test-fast test-docker lint typecheck bench run tables clean
 
 all: test
 
@@ -24,6 +24,17 @@ test: $(STAMP)
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not vcan and not slow"
+
+# docker/: the image built with podman from a Debian base (no registry needed), a lockstep
+# run in it, the compose stack as far as the kernel allows (docker/README.md). podman-compose
+# comes from PyPI: Debian 12's 1.0.3 breaks network_mode: host.
+COMPOSE_VENV := .cache/docker/compose-venv
+$(COMPOSE_VENV)/bin/podman-compose:
+	$(PY) -m venv $(COMPOSE_VENV)
+	$(COMPOSE_VENV)/bin/pip install --quiet 'podman-compose>=1.1'
+
+test-docker: $(STAMP) $(COMPOSE_VENV)/bin/podman-compose
+	$(BIN)/python -m pytest -q -rs tests/test_docker.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check netsusp_core nodes tests benchmarks

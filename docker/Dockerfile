@@ -12,19 +12,23 @@
 # fetched on the host (a build often has no route to a package index).
 ARG BASE=python:3.11-slim
 
-# --- builder: netsusp's own wheel from the source, then a venv from wheels only -------
+# --- builder: a venv from wheels only, then netsusp's own wheel from the source --------
 FROM ${BASE} AS builder
-COPY docker/wheels /wheels
-RUN python3 -m venv /opt/netsusp
 ENV PIP_NO_INDEX=1 PIP_FIND_LINKS=/wheels PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_NO_CACHE_DIR=1
+COPY docker/wheels /wheels
+# the dependencies first (pyproject.toml's list, written by wheels.sh): this layer
+# survives changes to the source
+RUN python3 -m venv /opt/netsusp \
+ && /opt/netsusp/bin/pip install --quiet -r /wheels/requirements.txt
 COPY pyproject.toml README.md /src/
 COPY netsusp_core /src/netsusp_core
 COPY nodes /src/nodes
 COPY dbc /src/dbc
 # build isolation installs setuptools/wheel from /wheels too (PIP_NO_INDEX holds there)
-RUN /opt/netsusp/bin/pip wheel --quiet --no-deps --wheel-dir /wheels /src \
- && /opt/netsusp/bin/pip install --quiet netsusp \
+RUN /opt/netsusp/bin/pip wheel --quiet --no-deps --wheel-dir /tmp/netsusp-wheel /src \
+ && /opt/netsusp/bin/pip install --quiet --no-deps /tmp/netsusp-wheel/netsusp-*.whl \
+ && /opt/netsusp/bin/pip check \
  && /opt/netsusp/bin/netsusp --version
 
 # --- mosquitto: the compose stack's MQTT broker, from the distribution's package ------

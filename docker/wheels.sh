@@ -16,7 +16,8 @@ dest="${NETSUSP_WHEELS:-$root/docker/wheels}"
 python="${PYTHON:-$root/.venv/bin/python}"
 [ -x "$python" ] || python=python3
 mkdir -p "$dest"
-# outside $dest: a file rewritten there would change the image's first layer each build
+# written to $dest/requirements.txt (the builder's dependency layer) only when it changed:
+# a rewritten file would invalidate that layer and reinstall numpy, scipy, ... each build
 requirements="$(mktemp)"
 trap 'rm -f "$requirements"' EXIT
 # the dependency list has one source: pyproject.toml
@@ -37,4 +38,5 @@ platforms+=(--platform manylinux2014_x86_64 --platform manylinux2010_x86_64
 "$python" -m pip download --quiet --dest "$dest" --only-binary=:all: \
   --python-version "$pyver" --implementation cp --abi "$abi" --abi abi3 --abi none \
   "${platforms[@]}" -r "$requirements"
+cmp -s "$requirements" "$dest/requirements.txt" || cp "$requirements" "$dest/requirements.txt"
 echo "wheels.sh: $(ls "$dest"/*.whl | wc -l) wheels for CPython $pyver in $dest"

@@ -204,8 +204,10 @@ def test_compose_variables_reach_every_node() -> None:
 
 def _podman_compose() -> list[str] | None:
     """podman-compose >= 1.1 (Debian 12's 1.0.3 adds a bridge network to network_mode:
-    host, which podman refuses): $NETSUSP_PODMAN_COMPOSE, make test-docker's, or PATH's."""
+    host, which podman refuses): $NETSUSP_PODMAN_COMPOSE, the venv's, make test-docker's,
+    or PATH's."""
     for candidate in (os.environ.get("NETSUSP_PODMAN_COMPOSE"),
+                      str(Path(sys.executable).parent / "podman-compose"),
                       str(ROOT / ".cache" / "docker" / "compose-venv" / "bin" / "podman-compose"),
                       shutil.which("podman-compose")):
         if not candidate or not Path(candidate).is_file():

@@ -105,8 +105,8 @@ def _inside(tier: Tier | None) -> bool:
     """Already where the tier runs the nodes (inside the VM, inside the namespace)?"""
     if tier is Tier.VM:
         return bool(os.environ.get("NETSUSP_IN_VM"))
-    if tier is Tier.UDP:
-        return netns.is_private()
+    if tier is Tier.UDP:  # private *and* the group routed (a --network none container is
+        return netns.is_private() and netns.has_multicast_route()  # private, unrouted)
     return True
 
 

@@ -30,7 +30,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["UDP_GROUPS", "NamespaceError", "interfaces", "is_private", "enter",
+__all__ = ["UDP_GROUPS", "NamespaceError", "interfaces", "is_private", "has_multicast_route",
+           "enter",
            "check_udp_allowed", "main"]
 
 #: (multicast group, UDP port) of each bus of the udp tier: main, gateway, I/O.  The
@@ -56,6 +57,22 @@ def interfaces() -> list[str]:
 def is_private() -> bool:
     """True when loopback is the only interface: no datagram can leave the machine."""
     return interfaces() == ["lo"]
+
+
+def has_multicast_route(route_table: str = "/proc/net/route") -> bool:
+    """True when 224.0.0.0/4 is routed via ``lo`` (what :func:`enter` adds).
+
+    A namespace can be private without it -- a container on ``--network none`` has only
+    ``lo`` and no route -- and then the udp tier's group is unreachable (ENETUNREACH).
+    /proc/net/route holds addresses as little-endian hex: 224.0.0.0 is ``000000E0``,
+    the /4 mask ``000000F0``.
+    """
+    try:
+        rows = Path(route_table).read_text().splitlines()[1:]
+    except OSError:
+        return False
+    return any(f[0] == "lo" and f[1] == "000000E0" and f[7] == "000000F0"
+               for f in (row.split() for row in rows) if len(f) > 7)
 
 
 class _SockaddrIn(ctypes.Structure):

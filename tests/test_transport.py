@@ -131,3 +131,20 @@ def test_a_datagram_that_is_no_frame_is_counted_not_fatal() -> None:
             Receiver([broken], {0x10}).wait(0.1)
     finally:
         broken.shutdown()
+
+
+def test_the_multicast_route_is_read_from_the_route_table(tmp_path) -> None:
+    """/proc/net/route as a private namespace with the route shows it, and as a
+    --network none container (loopback only, no route) and the host show it."""
+    from netsusp_nodes.netns import has_multicast_route
+
+    header = "Iface\tDestination\tGateway \tFlags\tRefCnt\tUse\tMetric\tMask\t\tMTU\tWindow\tIRTT\n"
+    routed = tmp_path / "routed"
+    routed.write_text(header + "lo\t000000E0\t00000000\t0001\t0\t0\t0\t000000F0\t0\t0\t0\n")
+    bare = tmp_path / "bare"
+    bare.write_text(header)
+    host = tmp_path / "host"
+    host.write_text(header + "eth0\t00000000\t010200C0\t0003\t0\t0\t0\t00000000\t0\t0\t0\n")
+    assert has_multicast_route(str(routed))
+    assert not has_multicast_route(str(bare)) and not has_multicast_route(str(host))
+    assert not has_multicast_route(str(tmp_path / "missing"))

@@ -27,13 +27,8 @@ test-fast: $(STAMP)
 
 # docker/: the image built with podman from a Debian base (no registry needed), a lockstep
 # run in it, the compose stack as far as the kernel allows (docker/README.md). podman-compose
-# comes from PyPI: Debian 12's 1.0.3 breaks network_mode: host.
-COMPOSE_VENV := .cache/docker/compose-venv
-$(COMPOSE_VENV)/bin/podman-compose:
-	$(PY) -m venv $(COMPOSE_VENV)
-	$(COMPOSE_VENV)/bin/pip install --quiet 'podman-compose>=1.1'
-
-test-docker: $(STAMP) $(COMPOSE_VENV)/bin/podman-compose
+# comes from PyPI with the dev extras: Debian 12's 1.0.3 breaks network_mode: host.
+test-docker: $(STAMP)
 	$(BIN)/python -m pytest -q -rs tests/test_docker.py
 
 lint: $(STAMP)

@@ -27,6 +27,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
 
 from netsusp_core.analytic import AnalyticResult, expected_costs  # noqa: E402
 from netsusp_core.channels import ChannelModel, check_delay_bound  # noqa: E402
@@ -39,6 +40,7 @@ from netsusp_core.simulator import LoopSpec, draw_realisation, simulate  # noqa:
 from netsusp_core.stability import stability_report  # noqa: E402
 
 Row = tuple[LoopSpec, list[ControlLaw], list[float]]
+FloatArray = NDArray[np.float64]
 
 
 def build_rows() -> tuple[list[Row], float, float]:
@@ -175,6 +177,52 @@ def run(repeats: int, seeds: int) -> tuple[dict[str, float], str]:
     return figures, note
 
 
+def equal_precision(rows: list[Row], target: float = 1e-3, seeds: int = 100
+                    ) -> dict[str, float]:
+    """The Monte Carlo that matches the analytic figure's precision, run, per case.
+
+    For every row of Table 2 with the law ``paper``: the 100-seed relative 95 % half-width
+    h gives the seeds for ``target`` (N = 100 (h / target)^2, the 1/sqrt(N) law); that run
+    is timed (one realisation draw and one simulate, as the table does) beside the analytic
+    figure of the same case (rho_ms given to both, as in the table timing); its own
+    half-width and the analytic E[J]'s distance from its mean are reported.
+    """
+    ratios, deviations, widths, needed = [], [], [], []
+    for spec, laws, radii in rows[:8]:  # Table 2: 8 rows
+        law, rho = laws[0], radii[0]
+        if not rho < 1:
+            continue
+
+        def per_seed_j(n: int, spec: LoopSpec = spec, law: ControlLaw = law) -> FloatArray:
+            run = simulate(spec, law, realisation=draw_realisation(spec, range(n)))
+            return np.array([m.j for m in run.metrics(spec.system.weights)])
+
+        j100 = per_seed_j(seeds)
+        h = 1.96 * float(np.std(j100, ddof=1)) / np.sqrt(seeds) / float(np.mean(j100))
+        n_needed = int(np.ceil(seeds * (h / target) ** 2))
+        t0 = time.perf_counter()
+        big = per_seed_j(n_needed)
+        t1 = time.perf_counter()
+        a = expected_costs([(spec, law)], rho_ms=[rho], reuse_amplitude=False)[0]
+        t2 = time.perf_counter()
+        mean = float(np.mean(big))
+        half = 1.96 * float(np.std(big, ddof=1)) / np.sqrt(n_needed)
+        ratios.append((t1 - t0) / (t2 - t1))
+        deviations.append(abs(a.j - mean) / half)
+        widths.append(half / mean)
+        needed.append(n_needed)
+    return {
+        f"equal precision ({target:.1%} half-width), Table 2 rows, paper: cases": len(ratios),
+        "equal precision: seeds the Monte Carlo needs, smallest": min(needed),
+        "equal precision: seeds the Monte Carlo needs, largest": max(needed),
+        "equal precision: achieved relative half-width, largest": max(widths),
+        "equal precision: |E[J] analytic - MC mean| / MC half-width, largest": max(deviations),
+        "ratio at equal precision, Monte Carlo / analytic: smallest": min(ratios),
+        "ratio at equal precision, Monte Carlo / analytic: median": statistics.median(ratios),
+        "ratio at equal precision, Monte Carlo / analytic: largest": max(ratios),
+    }
+
+
 def _section(figures: dict[str, float], note: str) -> str:
     lines = ["<!-- analytic -->", "## Analytic expected cost against the Monte Carlo "
              "(netsusp_core.analytic)", "", note, "", "| | |", "|---|---|"]
@@ -190,6 +238,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="BENCHMARKS.md")
     args = ap.parse_args(argv)
     figures, note = run(args.repeats, args.seeds)
+    rows, _, _ = build_rows()
+    ep = equal_precision(rows)
+    figures.update(ep)
+    ratios = [v for k, v in ep.items() if k.startswith("ratio at equal precision")]
+    note += (
+        " At equal precision the comparison turns: a Monte Carlo whose 95 % interval is as "
+        "narrow as 0.1 % of J (the analytic figure's own error is rounding) needs "
+        f"{ep['equal precision: seeds the Monte Carlo needs, smallest']:.0f}-"
+        f"{ep['equal precision: seeds the Monte Carlo needs, largest']:.0f} seeds in the rows "
+        f"of Table 2 and takes {min(ratios):.0f}-{max(ratios):.0f}x (median "
+        f"{statistics.median(ratios):.0f}x) the analytic time; those runs, measured here, "
+        "also check the analytic E[J] far more tightly than the 100-seed table (the largest "
+        "distance below, in half-widths).")
     section = _section(figures, note)
     path = Path(args.out)
     old = path.read_text(encoding="utf-8") if path.exists() else ""

@@ -216,7 +216,7 @@ def equal_precision(rows: list[Row], target: float = 1e-3, seeds: int = 100
         "equal precision: seeds the Monte Carlo needs, smallest": min(needed),
         "equal precision: seeds the Monte Carlo needs, largest": max(needed),
         "equal precision: achieved relative half-width, largest": max(widths),
-        "equal precision: |E[J] analytic - MC mean| / MC half-width, largest": max(deviations),
+        "equal precision: distance of E[J] analytic from the MC mean in MC half-widths, largest": max(deviations),
         "ratio at equal precision, Monte Carlo / analytic: smallest": min(ratios),
         "ratio at equal precision, Monte Carlo / analytic: median": statistics.median(ratios),
         "ratio at equal precision, Monte Carlo / analytic: largest": max(ratios),

@@ -19,8 +19,10 @@ $(STAMP): pyproject.toml
 
 venv install: $(STAMP)
 
+# the docker test (tests/test_docker.py, about 5 minutes cold) is behind make test-docker:
+# with it .ci/run took 32 minutes, over its 30 (README, Containers)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not docker" --durations=25
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not vcan and not slow"

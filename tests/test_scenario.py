@@ -71,6 +71,21 @@ def test_all_shipped_scenarios_load_and_build() -> None:
         assert spec.n_ticks == sc.n_ticks
 
 
+def test_shipped_sweep_grids_load() -> None:
+    """scenarios/sweeps/ holds grids for netsusp sweep, not scenarios (their own loader)."""
+    import argparse
+
+    from netsusp_core.sweep_runner import add_sweep_arguments, job_from_args
+
+    parser = argparse.ArgumentParser()
+    add_sweep_arguments(parser)
+    files = sorted((ROOT / "scenarios" / "sweeps").glob("*.toml"))
+    assert len(files) >= 2
+    for f in files:
+        job = job_from_args(parser.parse_args(["--scenario", str(f)]))
+        assert len(job.grid.points()) > 1
+
+
 def test_missing_file() -> None:
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario(BROKEN / "does_not_exist.toml")

@@ -186,7 +186,7 @@ def test_axes_parse_ranges_lists_and_toml_values() -> None:
 
 
 def test_the_cost_of_network_scenario_parses(tmp_path: Path) -> None:
-    rc = main(["sweep", "--scenario", str(ROOT / "scenarios" / "sweep_cost_of_network.toml"),
+    rc = main(["sweep", "--scenario", str(ROOT / "scenarios" / "sweeps" / "cost_of_network.toml"),
                "--delivery-sc", "1", "--delivery-ca", "1", "--seeds", "1", "--duration", "0.5",
                "--controllers", "paper,exact", "--serial", "--no-plots", "--out", str(tmp_path)])
     assert rc == 0

@@ -43,18 +43,33 @@ from netsusp_core.protocol import (
     FaultChannel,
     FaultStats,
     Identity,
+    KeyRing,
     PlantTruth,
     SamplePart,
+    Security,
     SensorSample,
     SyncRecord,
     unwrap_stamp,
 )
 from netsusp_core.protocol.busload import frame_time_s
+from netsusp_core.protocol.secoc import read_key_file
+from netsusp_core.scenario import FrameFormat, Scenario
 from netsusp_core.types import BoolArray
 
 __all__ = ["read", "frames_per_tick", "message_latencies", "missing_frames", "CHANNELS",
            "ChannelFlags", "channel_flags", "rejected_packet_ticks", "deadline_misses",
-           "BusLoad", "bus_load"]
+           "BusLoad", "bus_load", "run_codec"]
+
+
+def run_codec(scenario: Scenario, keys: str | None) -> Codec:
+    """The codec a listener reads a run with (the report, the telemetry): with the run's
+    key file it verifies every MAC as a receiver does, so that frames someone else sent
+    (forged SYNCs ...) do not enter the figures.  No key file (None, "none") or classic
+    frames: E2E checks only."""
+    if not keys or keys == "none" or scenario.frame_format is not FrameFormat.FD:
+        return Codec(scenario.dbc_path)
+    trip, all_keys, _ = read_key_file(keys)
+    return Codec(scenario.dbc_path, Security(KeyRing(trip, all_keys), "plant"))
 
 #: The two network channels, by their scenario keys.
 CHANNELS = ("sensor_to_controller", "controller_to_actuator")

@@ -30,8 +30,6 @@ from netsusp_core.loop import RoadInformation
 from netsusp_core.metrics import RunMetrics
 from netsusp_core.plots import Shading, plot_histograms, plot_panels
 from netsusp_core.prediction import offline_prediction, passive_prediction
-from netsusp_core.protocol import Codec, KeyRing, Security
-from netsusp_core.protocol.secoc import read_key_file
 from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
 from netsusp_core.simulator import BatchResult
 
@@ -226,7 +224,8 @@ def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:
         launch = json.loads((run_dir / "launch.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         launch = {}
-    codec = _reader(scenario, launch.get("keys"))
+    keys = launch.get("keys")  # a folder copied without its key file: E2E checks only
+    codec = buslog.run_codec(scenario, keys if keys and Path(keys).exists() else None)
     latency = (buslog.message_latencies(frames, codec, scenario.sample_period_s)
                if realtime else {})
     # the passive suspension over the ticks done only (its road depends on the seed alone)
@@ -298,15 +297,6 @@ def _plant_column(run_dir: Path, name: str, n: int) -> Any:
     if data.dtype.names is None or name not in data.dtype.names or len(data) < n:
         return None
     return data[name][:n] != 0
-
-
-def _reader(scenario: Scenario, keys: str | None) -> Codec:
-    """The codec that reads bus.log: with the run's keys it verifies every MAC, so that
-    frames someone else sent (forged SYNCs ...) do not enter the figures."""
-    if not keys or not Path(keys).exists():
-        return Codec(scenario.dbc_path)
-    trip, all_keys, _ = read_key_file(keys)
-    return Codec(scenario.dbc_path, Security(KeyRing(trip, all_keys), "plant"))
 
 
 def _first_ticks(prediction: BatchResult, n: int) -> BatchResult:

@@ -50,28 +50,25 @@ from netsusp_core.files import write_json
 from netsusp_core.metrics import RunningRms
 from netsusp_core.protocol import (
     ActuatorCommand,
-    Codec,
     FailSafeReason,
     FaultChannel,
     FaultStats,
     Identity,
-    KeyRing,
     NodeId,
     NodeState,
     NodeStatus,
     PlantTruth,
     SamplePart,
-    Security,
     SensorSample,
     SyncRecord,
     unwrap_stamp,
 )
-from netsusp_core.protocol.secoc import read_key_file
 from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
 
+from .buslog import run_codec
 from .supervise import HEARTBEAT_TIMEOUT_S
 
-__all__ = ["Publication", "TelemetryState", "MqttPublisher", "parse_broker", "reader_codec",
+__all__ = ["Publication", "TelemetryState", "MqttPublisher", "parse_broker",
            "TOPIC_ROOT", "main"]
 
 log = logging.getLogger("netsusp.telemetry")
@@ -99,15 +96,6 @@ class Publication(NamedTuple):
     payload: dict[str, Any]
     qos: int
     retain: bool = False
-
-
-def reader_codec(scenario: Scenario, keys: str | None) -> Codec:
-    """The codec a listener reads the run with: with the run's key file it verifies every
-    MAC as a receiver does, so that frames someone else sent do not enter the figures."""
-    if not keys or keys == "none" or scenario.frame_format is not FrameFormat.FD:
-        return Codec(scenario.dbc_path)
-    trip, all_keys, _ = read_key_file(keys)
-    return Codec(scenario.dbc_path, Security(KeyRing(trip, all_keys), "plant"))
 
 
 @dataclass
@@ -172,7 +160,7 @@ class TelemetryState:
     def __init__(self, scenario: Scenario, *, keys: str | None = None, passive: bool = True,
                  metrics_interval_s: float = 0.1, status_interval_s: float = 1.0) -> None:
         self.scenario, self.n_ticks, self.T = scenario, scenario.n_ticks, scenario.sample_period_s
-        self.codec = reader_codec(scenario, keys)
+        self.codec = run_codec(scenario, keys)
         system = scenario.system()
         self.m = {"sensor_to_controller": system.m_sc, "controller_to_actuator": system.m_ca}
         self.C, self.E = system.plant.C, system.plant.E[:, 0]  # y_c = C x + E u  (3,4), (3,)

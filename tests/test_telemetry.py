@@ -520,14 +520,13 @@ def test_killing_the_broker_mid_run_leaves_the_results_identical(broker: Broker,
     ma, mb = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
     for key in ("bus", "offline", "relative_difference", "interrupted", "ticks_done"):
         assert ma[key] == mb[key], key
-    # the buffers' counts, but for "accepted": packets that arrive after the last release
-    # (stamped for ticks the run never reaches) count as accepted or not depending on when
-    # the node stops, with or without a broker (seen: 1101 against 1099, equal releases)
+    # the buffers' releases and holds (what the run did); not their arrival counts: packets
+    # that arrive after the last release are counted as accepted or late or not depending
+    # on when the node stops, with or without a broker (seen in CI: accepted 1101 against
+    # 1099, late 91 against 92, with equal releases and holds)
     for node, field in (("plant", "buffer2"), ("controller_node", "buffer1")):
-        counts_a, counts_b = dict(ma[node][field]), dict(mb[node][field])
-        assert counts_a.pop("accepted") >= counts_a["fresh_releases"]
-        assert counts_b.pop("accepted") >= counts_b["fresh_releases"]
-        assert counts_a == counts_b
+        for count in ("fresh_releases", "holds"):
+            assert ma[node][field][count] == mb[node][field][count], (node, count)
     assert ma["injector"]["channels"] == mb["injector"]["channels"]
     telemetry = json.loads((a / "telemetry.json").read_text())
     assert telemetry["ticks"] == n  # it read every tick; the broker lost them

@@ -28,9 +28,6 @@ from dataclasses import dataclass, field
 from typing import Literal, get_args
 
 import numpy as np
-import scipy.linalg
-import scipy.sparse
-import scipy.sparse.csgraph
 
 from netsusp_core.errors import ParameterError, SolverError
 from netsusp_core.system import (
@@ -150,6 +147,7 @@ def solve_lq_exosystem(
     """
     Qss = 0.5 * (Qss + Qss.T)
     try:
+        import scipy.linalg  # lazily: nodes that need no design never load scipy (docs/vm.md)
         P = scipy.linalg.solve_discrete_are(A, B, Qss, R, s=S)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise SolverError(f"Riccati equation: no stabilising solution ({exc})") from exc
@@ -215,6 +213,9 @@ def solve_stein(M: FloatArray, G: FloatArray, N: FloatArray) -> FloatArray:
     Unique iff no product of eigenvalues ``lambda_i(M) mu_j(G)`` equals 1.
     """
     n, q = N.shape
+    import scipy.linalg  # lazily: nodes that need no design never load scipy (docs/vm.md)
+    import scipy.sparse
+    import scipy.sparse.csgraph
     n_comp, labels = scipy.sparse.csgraph.connected_components(
         scipy.sparse.csr_matrix(np.abs(G) + np.abs(G.T) > 0), directed=False
     )

@@ -19,7 +19,6 @@ Shapes: w (2p, S).  See docs/derivation.md s. 11.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from netsusp_core.errors import SolverError
 from netsusp_core.road import Exosystem
@@ -34,6 +33,7 @@ def observer_gain(exo: Exosystem, process_noise: float, measurement_noise: float
     Qn = process_noise * np.eye(q)
     Rn = np.array([[measurement_noise]])
     try:
+        import scipy.linalg  # lazily: nodes that need no design never load scipy (docs/vm.md)
         Pf = scipy.linalg.solve_discrete_are(exo.G.T, exo.F.T, Qn, Rn)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise SolverError(f"road observer Riccati equation failed ({exc})") from exc

@@ -24,7 +24,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from netsusp_core.errors import ParameterError
 from netsusp_core.types import FloatArray
@@ -204,6 +203,7 @@ def discretise(T: float, params: QuarterCarParameters = PAPER_TABLE1) -> Discret
     M[:n, :n] = cp.A_bar
     M[:n, n : n + 1] = cp.B_bar
     M[:n, n + 1 : n + 2] = cp.D_bar
+    import scipy.linalg  # lazily: nodes that need no design never load scipy (docs/vm.md)
     Phi = scipy.linalg.expm(M * T)
     A = Phi[:n, :n]
     B = Phi[:n, n : n + 1]

@@ -20,7 +20,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from netsusp_core.errors import ParameterError
 from netsusp_core.plant import PAPER_TABLE1, QuarterCarParameters, check_positive
@@ -211,6 +210,7 @@ def exosystem(
 
 def exosystem_expm(exo: Exosystem) -> FloatArray:
     """``expm(G_tilde T)`` computed generically (for checking :func:`exosystem`)."""
+    import scipy.linalg  # lazily: nodes that need no design never load scipy (docs/vm.md)
     out: FloatArray = scipy.linalg.expm(exo.G_tilde * exo.T)
     return out
 

@@ -761,7 +761,7 @@ def check_design(sc: Scenario, given: Mapping[str, Any] | None = None) -> Scenar
                             ) from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, *, design: bool = True) -> Scenario:
     """Read and validate a scenario file and compute its design (errors name the file
     and the key).
 
@@ -769,6 +769,10 @@ def load_scenario(path: str | Path) -> Scenario:
     ----------
     path : str or Path
         A TOML file of at most MAX_FILE_BYTES, UTF-8 (a byte-order mark is allowed).
+    design : bool, default True
+        False: every key checked but the design not computed (:meth:`Scenario.design`
+        computes it when first asked): for a process that needs no design, such as the
+        sensor and injector nodes, which then never load scipy (docs/vm.md, *Speed*).
 
     Returns
     -------
@@ -785,7 +789,8 @@ def load_scenario(path: str | Path) -> Scenario:
     p = Path(path)
     try:
         data = _read(p)
-        return check_design(scenario_from_dict(data, default_name=default_name(p.stem)), data)
+        scenario = scenario_from_dict(data, default_name=default_name(p.stem))
+        return check_design(scenario, data) if design else scenario
     except ScenarioError as exc:
         raise ScenarioError(f"{p}: {exc}") from None
 

@@ -147,19 +147,46 @@ def draw_realisation(spec: LoopSpec, seeds: Sequence[int]) -> Realisation:
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ParameterError("seeds must not be empty")
-    T, K = spec.system.plant.T, spec.n_ticks
-    phases = road_phases(spec.system.exo, seeds)
-    fates = [
-        sample_channels(model, [stream_rng(s, name) for s in seeds], K, T)
-        for name, model in (
-            ("sensor_to_controller", spec.sensor_to_controller),
-            ("controller_to_actuator", spec.controller_to_actuator),
-        )
-    ]
-    if spec.bus is not None:  # the bus decides delays and losses; the draws stack on top
-        on_bus = bus_model().fates(spec.bus, T, K, spec.system.m_sc, spec.system.m_ca, seeds)
+    system = spec.system
+    channels = {"sensor_to_controller": spec.sensor_to_controller,
+                "controller_to_actuator": spec.controller_to_actuator}
+    fates = draw_fates(channels, spec.bus, system.plant.T, spec.n_ticks,
+                       (system.m_sc, system.m_ca), seeds)
+    return Realisation(seeds, road_phases(system.exo, seeds), **fates)
+
+
+def draw_fates(channels: dict[str, ChannelModel], bus: BusSettings | None, T: float, K: int,
+               m: tuple[int, int], seeds: Sequence[int]) -> dict[str, ChannelRealisation]:
+    """Both channels' packet fates, as :func:`draw_realisation` draws them, without the
+    road: what the injector node needs (no plant model, so no scipy: docs/vm.md).
+
+    Parameters
+    ----------
+    channels : dict
+        ``{"sensor_to_controller": model, "controller_to_actuator": model}``.
+    bus : BusSettings or None
+        The CAN bus the packets cross (its fates first, the channel draws on top).
+    T : float
+        Sample period [s].
+    K : int
+        Ticks.
+    m : (m_sc, m_ca)
+        The buffers' delays [samples].
+    seeds : sequence of int
+        S scenario seeds.
+
+    Returns
+    -------
+    dict of ChannelRealisation
+        Keyed as ``channels``, arrays (S, K).
+    """
+    seeds = tuple(int(s) for s in seeds)
+    fates = [sample_channels(model, [stream_rng(s, name) for s in seeds], K, T)
+             for name, model in channels.items()]
+    if bus is not None:  # the bus decides delays and losses; the draws stack on top
+        on_bus = bus_model().fates(bus, T, K, m[0], m[1], seeds)
         fates = [stack_fates(b, f) for b, f in zip(on_bus, fates, strict=True)]
-    return Realisation(seeds, phases, fates[0], fates[1])
+    return dict(zip(channels, fates, strict=True))
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ import enum
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from netsusp_core.errors import ParameterError
 from netsusp_core.plant import DiscretePlant, check_nonnegative, check_positive
@@ -94,6 +93,7 @@ def road_coupling_matrix(
     M[:n, :n] = plant.continuous.A_bar
     M[:n, n:] = plant.continuous.D_bar @ exo.F
     M[n:, n:] = exo.G_tilde
+    import scipy.linalg  # lazily: nodes that need no design never load scipy (docs/vm.md)
     Phi = scipy.linalg.expm(M * plant.T)
     out = Phi[:n, n:]
     return out

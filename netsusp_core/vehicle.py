@@ -33,7 +33,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from netsusp_core.errors import ParameterError
 from netsusp_core.plant import (
@@ -357,6 +356,7 @@ def full_car(T: float, road: RoadParameters, car: FullCarParameters = MPE_2023_T
     M[:14, :14], M[:14, 14:18] = A_bar, B_bar
     M[:14, 18:] = Dz_bar @ r.Fz + Dv_bar @ r.Fv
     M[18:, 18:] = r.exo.G_tilde
+    import scipy.linalg  # lazily: nodes that need no design never load scipy (docs/vm.md)
     Phi = scipy.linalg.expm(M * T)
     if not np.all(np.isfinite(Phi)):
         raise ParameterError(f"T={T!r} s gives a non-finite discretisation")

@@ -93,6 +93,9 @@ class Node:
     bridged: ClassVar[tuple[tuple[str, ...], tuple[str, ...]]] = ((), ())
     #: The channel whose FAULT_STATS are this node's lockstep barrier (:attr:`barrier`).
     barrier_channel: ClassVar[FaultChannel | None] = None
+    #: Whether the node needs the scenario's design (gains, plant model) computed at start;
+    #: a node that does not never loads scipy (under qemu its import alone takes ~10 s).
+    designs: ClassVar[bool] = True
 
     def __init__(self, bus: can.BusABC, scenario: Scenario, clock: Clock,
                  buses: Sequence[can.BusABC] = (), security: Security | None = None) -> None:

@@ -241,7 +241,7 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
                         format=f"%(asctime)s {name:10s} %(levelname)s %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)  # backends warn at import time
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario, design=cls.designs)
         security = None
         check_security(scenario, args.keys, args.insecure)
         if not args.insecure:

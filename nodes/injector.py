@@ -32,7 +32,7 @@ from netsusp_core.protocol import (
     SamplePart,
     SensorSample,
 )
-from netsusp_core.simulator import draw_realisation
+from netsusp_core.simulator import draw_fates  # the offline engine's draws, one seed
 
 from .base import STAMP_OUT_OF_RUN, Node
 from .cli import node_main
@@ -59,18 +59,20 @@ class Channel:
 class InjectorNode(Node):
     node_id = NodeId.INJECTOR
     listens = (*BRIDGED[0], *BRIDGED[1])
+    designs = False  # the network: delays, losses, the bus; no gains
     extra_buses = ("gateway",)  # --gateway-channel vcan1 ...: the controller's bus
     bridged = BRIDGED
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         sc, jitter = self.scenario, stream_rng(self.scenario.seed, "realtime_jitter")
-        fates = draw_realisation(sc.loop_spec(), [sc.seed])  # the offline engine's, one seed
+        fates = draw_fates({key: getattr(sc, key).model for _, _, key in CHANNELS}, sc.network,
+                           sc.sample_period_s, sc.n_ticks, (sc.m_sc, sc.m_ca), [sc.seed])
         outs = (self.more_buses[0] if self.more_buses else self.bus, self.bus)  # gateway: 2
         self.route: dict[str, Channel] = {}  # TX message -> its channel
         for (which, kind, key), out in zip(CHANNELS, outs, strict=True):
             names, hop = self.codec.messages(kind), Hop[can.Message](
-                getattr(fates, key), getattr(sc, key).realtime_jitter_ms / 1e3, jitter)
+                fates[key], getattr(sc, key).realtime_jitter_ms / 1e3, jitter)
             self.route |= dict.fromkeys(names, Channel(which, hop, out, names[-1]))
         self.channels = tuple(dict.fromkeys(self.route.values()))
         self.state = NodeState.RUNNING

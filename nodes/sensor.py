@@ -33,6 +33,7 @@ from .reports import SensorReport
 class SensorNode(Node):
     node_id = NodeId.SENSOR
     listens = ("NODE_STATUS_PLANT",)
+    designs = False  # forwards samples: no gains, no plant model
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

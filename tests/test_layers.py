@@ -178,3 +178,30 @@ def test_a_node_imports_nothing_heavy() -> None:
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True, timeout=120)
     assert done.stdout.strip() == "[]"
+
+
+def test_the_sensor_and_the_injector_never_load_scipy_in_a_run(tmp_path: Path) -> None:
+    """A udp-tier lockstep run with every import logged (``-X importtime`` through
+    PYTHONPROFILEIMPORTTIME, inherited by the nodes; each node's stderr in its log): the
+    two nodes that need no design load no scipy module, at start or while they run; the
+    controller and the plant do (so the log would show it)."""
+    import os
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "netsusp_nodes.run.launch", "--scenario",
+         str(ROOT / "tests" / "data" / "scenarios_valid" / "fd_faults.toml"),
+         "--transport", "udp", "--results", str(tmp_path), "--run-id", "imports"],
+        capture_output=True, text=True, timeout=300, cwd=ROOT,
+        env={**os.environ, "PYTHONPROFILEIMPORTTIME": "1"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = tmp_path / "imports"
+
+    def scipy_modules(node: str) -> list[str]:
+        lines = (run / f"{node}.log").read_text().splitlines()
+        return [ln for ln in lines
+                if ln.startswith("import time:") and ln.rsplit("|", 1)[-1].strip().startswith("scipy")]
+
+    assert scipy_modules("plant") and scipy_modules("controller")
+    assert scipy_modules("sensor") == [] and scipy_modules("injector") == []

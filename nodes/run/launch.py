@@ -274,10 +274,10 @@ def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:
 def run(args: argparse.Namespace) -> int:
     """Validate, pick the transport, run the nodes (here or inside the tier), report."""
     started = time.time()
-    scenario = load_scenario(args.scenario)  # refused here, before any process starts
+    # refused here, before any process starts; a design that cannot be computed too (inside
+    # the tier the outer launcher has done that: no scipy there, docs/vm.md)
+    scenario = load_scenario(args.scenario, design=not args.nodes_only)
     check_security(scenario, args.keys, args.insecure, keys_needed=args.nodes_only)
-    if not args.nodes_only:
-        scenario.design()  # a design that cannot be computed is refused here too
     run_dir = _run_dir(args, scenario)
     tier, why = choose(args.transport, bus_config(args))
     phases = supervise.PhaseTimes()

@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import netsusp_dbc
 from netsusp_core.protocol import (
     ActuatorCommand,
     Codec,
@@ -29,7 +30,6 @@ from netsusp_core.protocol import (
     PlantTruth,
     SensorSample,
     SyncRecord,
-    default_dbc_path,
 )
 from netsusp_core.protocol.secoc import Authenticator
 from netsusp_core.scenario import load_scenario
@@ -87,7 +87,7 @@ def _codec_figures(repeats: int, number: int) -> dict[str, float]:
 
     out: dict[str, float] = {}
     for fmt in ("classic", "fd"):
-        dbc = default_dbc_path(fmt)  # type: ignore[arg-type]
+        dbc = netsusp_dbc.path(fmt)
         tick_sender, tick_receiver = Codec(dbc), Codec(dbc)
 
         def tick(n: int, tx: Codec = tick_sender, rx: Codec = tick_receiver) -> None:
@@ -114,7 +114,7 @@ def _secoc_figures(repeats: int, number: int) -> dict[str, float]:
     """One CAN FD ACTUATOR_CMD: encode (sign both tags) and decode (verify both, freshness
     checked) with and without authentication, the injector's decode of one ACTUATOR_CMD_TX
     (hop MAC and freshness), and the truncated AES-CMAC of one frame alone."""
-    fd = default_dbc_path("fd")
+    fd = netsusp_dbc.path("fd")
     keys = {n: bytes([i]) * 16 for i, n in enumerate(("plant", "sensor", "controller",
                                                        "injector"))}  # made up
     secure = {n: Security(KeyRing.for_node(1, keys, n), n) for n in ("plant", "controller",

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
+from cantools.database.can import Signal
 
 import netsusp_core.canbus  # noqa: F401  (registers the bus of [network] model = "can")
 from netsusp_core.channels import ChannelModel
@@ -24,7 +25,7 @@ from netsusp_core.errors import EncodeError
 from netsusp_core.loop import RoadInformation, Wire
 from netsusp_core.protocol.codec import sample_frames
 from netsusp_core.protocol.records import Identity, SensorSample
-from netsusp_core.protocol.spec import MessageSpec, SignalSpec, load_spec
+from netsusp_core.protocol.spec import MessageSpec, load_spec
 from netsusp_core.scenario import Scenario
 from netsusp_core.simulator import BatchResult, LoopSpec, simulate
 from netsusp_core.types import FloatArray
@@ -41,8 +42,10 @@ __all__ = ["Quantiser", "signal_quantiser", "sample_quantiser", "force_quantiser
 Quantiser = Callable[[FloatArray], FloatArray]
 
 
-def _quantiser(items: Sequence[tuple[MessageSpec, SignalSpec]]) -> Quantiser:
+def _quantiser(items: Sequence[tuple[MessageSpec, Signal]]) -> Quantiser:
     names = [f"message {m.name}: signal {s.name}" for m, s in items]
+    limits = [f"[{float(s.minimum or 0)}, {float(s.maximum or 0)}] {s.unit or ''}"
+              for _, s in items]
     scale = np.array([s.scale for _, s in items])
     offset = np.array([s.offset for _, s in items])
     lo = np.array([s.minimum for _, s in items]) - np.abs(scale) * 1e-6
@@ -59,8 +62,7 @@ def _quantiser(items: Sequence[tuple[MessageSpec, SignalSpec]]) -> Quantiser:
             index = tuple(int(i) for i in np.argwhere(bad)[0])
             col = index[-1] if n > 1 else 0
             raise EncodeError(f"{names[col]} value {float(x[index])!r} at index {index} outside"
-                              f" [{items[col][1].minimum}, {items[col][1].maximum}]"
-                              f" {items[col][1].unit}")
+                              f" {limits[col]}")
         out: FloatArray = np.rint((x - offset) / scale) * scale + offset
         return out if n > 1 else out.reshape(x.shape)
 

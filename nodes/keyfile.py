@@ -30,10 +30,11 @@ from typing import Any
 from cryptography.hazmat.primitives import cmac
 from cryptography.hazmat.primitives.ciphers import algorithms
 
+import netsusp_dbc
 from netsusp_core.errors import SecurityError
 from netsusp_core.protocol.records import NodeId
 from netsusp_core.protocol.secoc import KEY_BYTES, MAX_BOOT, MAX_TRIP
-from netsusp_core.protocol.spec import ProtocolSpec, default_dbc_path, load_spec
+from netsusp_core.protocol.spec import ProtocolSpec, load_spec
 
 __all__ = ["KEY_FILE_FORMAT", "KEY_NODES", "LINK_LABEL", "aes_cmac", "link_key", "node_name",
            "KeyRing", "Security", "verified_signers", "forwarded_signers", "read_key_file",
@@ -106,7 +107,7 @@ def verified_signers(spec: ProtocolSpec, node: str | NodeId) -> frozenset[str]:
         return frozenset()
     out = set()
     for m in spec.messages.values():
-        if m.secoc is not None and name in m.receivers:
+        if m.secoc is not None and name in m.db.receivers:
             out.add(m.secoc.signer.lower())
             if m.secoc.rx and m.secoc.forwarder:  # its hop tag is the forwarder's own
                 out.add(m.secoc.forwarder.lower())
@@ -168,7 +169,7 @@ class KeyRing:
         keys of the senders it verifies and, for a forwarder, the link keys of those it
         forwards (derived here, their keys dropped); SecurityError naming ``source``."""
         name = node_name(node)
-        spec = load_spec(dbc_path if dbc_path is not None else default_dbc_path("fd"))
+        spec = load_spec(dbc_path if dbc_path is not None else netsusp_dbc.path("fd"))
         needed = {name, *verified_signers(spec, name)}
         linked = forwarded_signers(spec, name) - needed
         missing = sorted((needed | linked) - set(keys))

@@ -88,7 +88,7 @@ class Tally:
     def __init__(self, spec: ProtocolSpec) -> None:
         e2e = {n: m for n, m in spec.messages.items() if m.e2e is not None}
         self._protected = frozenset(e2e)
-        self._modulus = {n: m.signal("STAMP").modulus for n, m in e2e.items()
+        self._modulus = {n: 1 << m.signal("STAMP").length for n, m in e2e.items()
                          if m.e2e is not None and m.e2e.sequence == "STAMP"}
         self.rejected: Counter[Rejection] = Counter()
         self._counters: dict[str, E2ECounters] = {}

@@ -19,8 +19,8 @@ import sys
 from pathlib import Path
 from typing import Literal
 
+import netsusp_dbc
 from netsusp_core.canbus import ResponseTime, Topology, topology_load, topology_response_times
-from netsusp_core.protocol import default_dbc_path
 
 Format = Literal["classic", "fd"]
 
@@ -80,7 +80,7 @@ def frames_table() -> str:
     for fmt, data in formats:
         for topology in TOPOLOGIES:
             loads = topology_load(0.01, 500_000, data_bitrate=data, topology=topology,
-                                  dbc_path=default_dbc_path(fmt))
+                                  dbc_path=netsusp_dbc.path(fmt))
             for bus, load in loads.items():
                 tick = [name for name in load.messages if not name.startswith(
                     ("NODE_STATUS", "FAULT_STATS"))]
@@ -98,7 +98,7 @@ def load_table() -> str:
     for fmt, nominal, data, label in BITRATES:
         for topology in TOPOLOGIES:
             per_t = [topology_load(t / 1000, nominal, data_bitrate=data, topology=topology,
-                                   design_limit=DESIGN_LIMIT, dbc_path=default_dbc_path(fmt))
+                                   design_limit=DESIGN_LIMIT, dbc_path=netsusp_dbc.path(fmt))
                      for t in PERIODS_MS]
             for bus in per_t[0]:
                 first = per_t[0][bus]
@@ -125,7 +125,7 @@ def rta_table(title: str, fmt: Format, period_s: float, nominal: int, data: int 
     the injector's frames only, and with the nodes' release events (chained)."""
     injector, chained = (
         topology_response_times(period_s, nominal, data_bitrate=data, topology=topology,
-                                node_events=node_events, dbc_path=default_dbc_path(fmt))
+                                node_events=node_events, dbc_path=netsusp_dbc.path(fmt))
         for node_events in (False, True))
     out = []
     for bus, rows in injector.items():
@@ -155,10 +155,10 @@ def measured_rows(run_dir: Path, label: str, period_s: float, fmt: Format) -> st
     from netsusp_nodes.watch import buslog, replay
 
     latency = replay.message_latencies(buslog.read(run_dir / "bus.log"),
-                                       Codec(default_dbc_path(fmt)), Schedule(period_s))
+                                       Codec(netsusp_dbc.path(fmt)), Schedule(period_s))
     rta = topology_response_times(period_s, 500_000, data_bitrate=2_000_000 if fmt == "fd"
                                   else None, topology="single", node_events=False,
-                                  dbc_path=default_dbc_path(fmt))["CAN"]
+                                  dbc_path=netsusp_dbc.path(fmt))["CAN"]
     r_of = {r.name: r for r in rta}
     rows = []
     for name, lat in latency.items():

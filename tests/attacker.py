@@ -50,6 +50,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import netsusp_dbc
 from netsusp_core.protocol import (  # noqa: E402
     ActuatorCommand,
     Codec,
@@ -61,7 +62,6 @@ from netsusp_core.protocol import (  # noqa: E402
     NodeStatus,
     SensorSample,
     SyncRecord,
-    default_dbc_path,
 )
 
 KINDS = ("random", "no_key", "replay", "bitflip", "control", "as_rx", "heartbeat", "big_force",
@@ -101,7 +101,7 @@ def attack(kind: str, a: argparse.Namespace, sent: dict[str, int], stop: threadi
            opened: threading.Semaphore) -> None:
     """One attack on a bus of its own, until ``--seconds`` have passed or ``stop``;
     ``opened`` is released once its bus is open."""
-    codec = Codec(default_dbc_path("fd" if a.fd else "classic"))
+    codec = Codec(netsusp_dbc.path("fd" if a.fd else "classic"))
     rng = np.random.default_rng(a.seed)
     by_tick: dict[int, list[can.Message]] = {}  # replay: the log's frames by the SYNC before
     try:

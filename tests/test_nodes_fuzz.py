@@ -23,6 +23,7 @@ from typing import Any
 import can
 import numpy as np
 import pytest
+from cantools.database.can import Signal
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -37,7 +38,7 @@ from netsusp_core.protocol import (
     SyncRecord,
     p11_crc,
 )
-from netsusp_core.protocol.spec import MessageSpec, SignalSpec
+from netsusp_core.protocol.spec import MessageSpec
 from netsusp_core.scenario import Mode, Scenario, load_scenario
 from netsusp_nodes.base import Node
 from netsusp_nodes.clocks import Clock, LockstepClock, RealtimeClock, Schedule
@@ -179,16 +180,16 @@ def random_frame(rng: np.random.Generator, h: Harness) -> can.Message:
                        check=False)
 
 
-def _value(rng: np.random.Generator, s: SignalSpec, n_ticks: int) -> Any:
+def _value(rng: np.random.Generator, s: Signal, wraps: bool, n_ticks: int) -> Any:
     """A signal value within its DBC range, mostly at an extreme; stamps and ticks absurd."""
-    if s.wrap != "NONE":  # STAMP, TICK: far past, far future, beyond the run
+    if wraps:  # STAMP, TICK: far past, far future, beyond the run
         return int(rng.choice([0, 1, n_ticks - 1, n_ticks, n_ticks + 1, 2 * n_ticks + 7,
                                2**15, 2**16 - 1, 2**16, 2**31 - 1, int(rng.integers(0, 2**40))]))
     if s.choices:
-        return int(rng.choice([k for k, _ in s.choices]))
+        return int(rng.choice(sorted(s.choices)))
     x = float(rng.choice([s.minimum, s.maximum, min(max(0.0, s.minimum), s.maximum),
                           rng.uniform(s.minimum, s.maximum)]))
-    return round(x) if s.is_integer else x
+    return round(x) if (s.scale, s.offset) == (1, 0) else x
 
 
 def genuine_frame(rng: np.random.Generator, h: Harness, messages: list[MessageSpec]
@@ -196,7 +197,8 @@ def genuine_frame(rng: np.random.Generator, h: Harness, messages: list[MessageSp
     """A frame as a sender would make it (valid E2E header, values in range), or None
     when the value drawn cannot be encoded."""
     m = messages[int(rng.integers(len(messages)))]
-    values = {s.name: _value(rng, s, h.scenario.n_ticks) for s in m.payload_signals}
+    values = {s.name: _value(rng, s, s.name in m.wraps, h.scenario.n_ticks)
+              for s in m.payload_signals}
     if m.logical == "SYNC":  # a genuine plant of this run says its own period (another one
         values["PERIOD_US"] = h.node.schedule.period_us  # stops a node: tested apart)
     try:

@@ -48,8 +48,8 @@ def _run(venv: Path, *cmd: str, cwd: Path) -> subprocess.CompletedProcess[str]:
 
 def test_the_installed_wheel_runs_from_outside_the_tree(installed: Path, tmp_path: Path) -> None:
     where = _run(installed, "python", "-c", "import netsusp_core, netsusp_nodes, netsusp_dbc; "
-                 "from netsusp_core.protocol import Codec, default_dbc_path; c = Codec(); "
-                 "print(netsusp_core.__file__, netsusp_nodes.__file__, default_dbc_path(), "
+                 "from netsusp_core.protocol import Codec; c = Codec(); "
+                 "print(netsusp_core.__file__, netsusp_nodes.__file__, netsusp_dbc.path(), "
                  "len(c.spec.messages))", cwd=tmp_path)
     assert where.returncode == 0, where.stderr
     core, nodes, dbc, messages = where.stdout.split()

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+import netsusp_dbc
 from netsusp_core.canbus import (
     BUS_SEGMENTS,
     FdFrameBits,
@@ -24,11 +25,11 @@ from netsusp_core.canbus import (
     topology_load,
 )
 from netsusp_core.errors import ParameterError, ProtocolError
-from netsusp_core.protocol import default_dbc_path, load_spec
+from netsusp_core.protocol import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "protocol.md"
-FD = default_dbc_path("fd")
+FD = netsusp_dbc.path("fd")
 US = 1e-6  # s
 
 

@@ -7,6 +7,7 @@ import math
 import can
 import pytest
 
+import netsusp_dbc
 from netsusp_core.errors import EncodeError, ProtocolError
 from netsusp_core.protocol import (
     RECORD_FIELDS,
@@ -26,7 +27,6 @@ from netsusp_core.protocol import (
     SamplePart,
     SensorSample,
     SyncRecord,
-    default_dbc_path,
     load_spec,
     sample_frames,
     unwrap_stamp,
@@ -48,7 +48,7 @@ def codec() -> Codec:
 def test_the_mapping_covers_every_payload_signal_of_the_dbc(frame_format: str) -> None:
     # The declarative tables are the only record <-> signal mapping; the DBC and they
     # agree signal for signal (Codec() checks it at load time too).
-    spec = load_spec(default_dbc_path(frame_format))  # type: ignore[arg-type]
+    spec = load_spec(netsusp_dbc.path(frame_format))
     mapped = {name: {"STAMP", *sigs} for kind in (SensorSample, PlantTruth)
               for name, sigs in sample_frames(spec, kind)}
     mapped |= {name: {sig for _, sig in pairs} for name, (_, pairs) in RECORD_FIELDS.items()}
@@ -374,13 +374,13 @@ def test_counters_and_stamps_wrap_on_the_wire(codec: Codec) -> None:
 
 @pytest.mark.parametrize("frame_format", ["classic", "fd"])
 def test_command_valid_is_bit_52_of_actuator_cmd(frame_format: str) -> None:
-    codec = Codec(default_dbc_path(frame_format))  # type: ignore[arg-type]
+    codec = Codec(netsusp_dbc.path(frame_format))
     for valid in (True, False):
         frame = codec.encode(ActuatorCommand(7, 0.0, valid=valid))[0]
         # bit 52 = byte 6, bit 4 (Intel, counted from bit 0 of byte 0); FORCE 0, bits 53.. 0
         assert frame.data[6] == (0x10 if valid else 0x00)
         assert frame.data[7] == 0
-        back = Codec(default_dbc_path(frame_format)).decode(codec.forward(frame))  # type: ignore[arg-type]
+        back = Codec(netsusp_dbc.path(frame_format)).decode(codec.forward(frame))
         assert back.record == ActuatorCommand(7, 0.0, valid=valid)
     assert ActuatorCommand(1, 2.0).valid is True  # the default: existing calls still command
     assert ActuatorCommand(1, 2.0, 0).valid is False  # type: ignore[arg-type]
@@ -391,7 +391,7 @@ def test_command_valid_is_bit_52_of_actuator_cmd(frame_format: str) -> None:
 
 @pytest.mark.parametrize("frame_format", ["classic", "fd"])
 def test_failsafe_reason_is_the_high_nibble_of_byte_7(frame_format: str) -> None:
-    codec = Codec(default_dbc_path(frame_format))  # type: ignore[arg-type]
+    codec = Codec(netsusp_dbc.path(frame_format))
     byte = 7 if frame_format == "classic" else 9  # CAN FD: after the 2-byte E2E header
     for reason, name in enumerate(("NONE", "NO_COMMAND", "SENSOR_HOLD", "RECOVERING",
                                    "PEER_LOST")):

@@ -9,8 +9,9 @@ from typing import Any
 import cantools
 import pytest
 
+import netsusp_dbc
 from netsusp_core.errors import ProtocolError
-from netsusp_core.protocol import Identity, default_dbc_path, load_spec
+from netsusp_core.protocol import Identity, load_spec
 
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "netsusp.dbc"
 PROTECTED = {"SYNC", "SENSOR_STATE_A", "SENSOR_STATE_B", "ACTUATOR_CMD", "ROAD",
@@ -19,7 +20,7 @@ FORWARDED = {"SENSOR_STATE_A", "SENSOR_STATE_B", "ACTUATOR_CMD", "ROAD"}
 
 
 def test_default_path_is_the_repo_dbc() -> None:
-    assert default_dbc_path() == DBC
+    assert netsusp_dbc.path() == DBC
     assert load_spec() is load_spec(DBC)  # parsed once, shared
 
 
@@ -67,7 +68,7 @@ def test_forwarded_messages_have_identical_tx_rx_layouts() -> None:
         tx = spec.resolve(logical, Identity.TX)
         rx = spec.resolve(logical, Identity.RX)
         assert tx.name == f"{logical}_TX" and rx.name == f"{logical}_RX"
-        assert [s.layout_key() for s in tx.signals] == [s.layout_key() for s in rx.signals]
+        assert tx.layout() == rx.layout()
         assert tx.senders != rx.senders and rx.senders == ("INJECTOR",)
     with pytest.raises(ProtocolError, match="no RX identity"):
         spec.resolve("SYNC", Identity.RX)
@@ -76,17 +77,18 @@ def test_forwarded_messages_have_identical_tx_rx_layouts() -> None:
 def test_every_message_and_signal_is_commented_with_unit_range_resolution() -> None:
     spec = load_spec()
     for m in spec.messages.values():
-        assert len(m.comment) > 40, m.name
+        assert len(m.db.comment or "") > 40, m.name
         for s in m.signals:
-            assert len(s.comment) > 30, (m.name, s.name)
-            if not s.is_integer:
+            comment = s.comment or ""
+            assert len(comment) > 30, (m.name, s.name)
+            if (s.scale, s.offset) != (1, 0):  # not an integer carried exactly
                 assert s.unit, (m.name, s.name)
-                assert "resolution" in s.comment and "range" in s.comment, (m.name, s.name)
-                assert "quantisation error" in s.comment, (m.name, s.name)
-                stated = re.search(r"resolution ([0-9.eE+-]+) ", s.comment)
-                assert stated and float(stated.group(1)) == s.resolution, (m.name, s.name)
-                error = re.search(r"quantisation error ([0-9.eE+-]+) ", s.comment)
-                assert error and float(error.group(1)) == s.resolution / 2, (m.name, s.name)
+                assert "resolution" in comment and "range" in comment, (m.name, s.name)
+                assert "quantisation error" in comment, (m.name, s.name)
+                stated = re.search(r"resolution ([0-9.eE+-]+) ", comment)
+                assert stated and float(stated.group(1)) == abs(s.scale), (m.name, s.name)
+                error = re.search(r"quantisation error ([0-9.eE+-]+) ", comment)
+                assert error and float(error.group(1)) == abs(s.scale) / 2, (m.name, s.name)
 
 
 def test_ranges_cover_class_e_peaks() -> None:
@@ -107,7 +109,7 @@ def test_stamps_wrap_and_are_16_bit() -> None:
     for m in spec.messages.values():
         for s in m.signals:
             if s.name == "STAMP":
-                assert (s.length, s.wrap, s.start) == (16, "TICK", 12)
+                assert (s.length, m.wraps[s.name], s.start) == (16, "TICK", 12)
 
 
 def test_cycle_times() -> None:

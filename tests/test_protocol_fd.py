@@ -11,6 +11,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import netsusp_dbc
 from netsusp_core.prediction import dbc_wire
 from netsusp_core.protocol import (
     ActuatorCommand,
@@ -19,13 +20,12 @@ from netsusp_core.protocol import (
     PlantTruth,
     Rejection,
     SensorSample,
-    default_dbc_path,
     load_spec,
 )
 from netsusp_nodes.assembly import SampleAssembler
 
 ROOT = Path(__file__).parent.parent
-FD = default_dbc_path("fd")
+FD = netsusp_dbc.path("fd")
 X1 = st.floats(-1.3, 1.3)
 V = st.floats(-13.0, 13.0)
 
@@ -55,16 +55,16 @@ def test_every_value_signal_keeps_its_classic_layout_but_the_start_bit() -> None
             *([("SECOC_HOP_MAC", 8 * (pdu + 8) + 7, 32, "big_endian")] if hop else [])]), m.name
         sources = [classic.message(p + suffix) for p in parts.get(m.logical, (m.logical,))]
         added_e2e = all(s.e2e is None for s in sources)  # NODE_STATUS, FAULT_STATS: in FD
-        for sig in m.signals:
-            if sig.name.startswith("SECOC_"):
+        for key in m.layout():  # (name, start, length, ...)
+            if key[0].startswith("SECOC_"):
                 continue
-            if added_e2e and sig.name in ("E2E_CRC", "E2E_COUNTER"):
-                (twin,) = {s.layout_key()[2:] for s in classic.message("SYNC").signals
-                           if s.name == sig.name}  # the header as the classic DBC has it
+            if added_e2e and key[0] in ("E2E_CRC", "E2E_COUNTER"):
+                (twin,) = {k[2:] for k in classic.message("SYNC").layout()
+                           if k[0] == key[0]}  # the header as the classic DBC has it
             else:
-                (twin,) = {s.layout_key()[2:] for c in sources for s in c.signals
-                           if s.name == sig.name} or {None}  # one layout but the start bit
-            assert sig.layout_key()[2:] == twin, (m.name, sig.name)
+                (twin,) = {k[2:] for c in sources for k in c.layout()
+                           if k[0] == key[0]} or {None}  # one layout but the start bit
+            assert key[2:] == twin, (m.name, key[0])
         if added_e2e:  # moved 2 bytes on by the E2E header; 10 bytes + 8 -> CAN FD 20
             assert m.e2e is not None and m.e2e.max_delta_counter == 7
             assert m.length == 20 and m.secoc is not None and m.secoc.pdu_length == 12

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import netsusp_dbc
 from netsusp_core.canbus import (
     MessageTiming,
     ResponseTime,
@@ -23,10 +24,10 @@ from netsusp_core.canbus import (
     topology_response_times,
 )
 from netsusp_core.errors import ParameterError
-from netsusp_core.protocol import default_dbc_path, load_spec
+from netsusp_core.protocol import load_spec
 
 US = 1e-6  # s
-FD = default_dbc_path("fd")
+FD = netsusp_dbc.path("fd")
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 
 

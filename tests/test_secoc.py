@@ -18,6 +18,7 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import netsusp_dbc
 from netsusp_core.errors import EncodeError, ProtocolError, SecurityError
 from netsusp_core.protocol import (
     FIRST_WINDOW,
@@ -36,7 +37,6 @@ from netsusp_core.protocol import (
     Rejection,
     SensorSample,
     SyncRecord,
-    default_dbc_path,
     load_spec,
 )
 from netsusp_core.protocol.e2e import p11_crc
@@ -52,7 +52,7 @@ from netsusp_nodes.keyfile import (
 )
 from netsusp_nodes.tally import Tally
 
-FD = default_dbc_path("fd")
+FD = netsusp_dbc.path("fd")
 X = (0.01234, -0.00321, 0.5, -1.25)
 #: One made-up 128-bit key per node (never a real one).
 KEYS = {"plant": bytes(range(16)), "sensor": bytes(range(16, 32)),

@@ -175,7 +175,7 @@ def topology_load(
         The load a design allows (0 < limit <= 1), for ``fits`` and ``min_period_design_s``.
     worst_case_stuffing : bool
     dbc_path : path, optional
-        The DBC (default ``dbc/netsusp.dbc``; ``default_dbc_path("fd")`` for CAN FD).
+        The DBC (default ``dbc/netsusp.dbc``; ``netsusp_dbc.path("fd")`` for CAN FD).
     """
     if not (period_s > 0 and math.isfinite(period_s)):
         raise ParameterError(f"period_s = {period_s} s: must be finite and > 0")

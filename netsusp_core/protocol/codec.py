@@ -32,7 +32,7 @@ from .records import (
     unwrap_stamp,
 )
 from .secoc import Credentials, SecOCState, Unverified
-from .spec import SECOC_HOP_MAC, MessageSpec, ProtocolSpec, load_spec
+from .spec import SECOC_HOP_MAC, MessageSpec, ProtocolSpec, load_spec, raw_limits, raw_range
 
 __all__ = ["SAMPLE_LAYOUTS", "sample_frames", "RECORD_FIELDS", "Rejection", "DecodeResult",
            "Codec", "Sample", "Layout"]
@@ -145,17 +145,17 @@ class _Message:
     """One DBC message prepared once: cantools' message, the receive range checks, the
     wrap rules, the trailer's MACs sent as zeros until signed, the record it carries."""
 
-    __slots__ = ("spec", "db", "checks", "wraps", "macs", "part", "fields")
+    __slots__ = ("spec", "checks", "wraps", "macs", "part", "fields")
 
-    def __init__(self, spec: MessageSpec, db: Any) -> None:
-        self.spec, self.db = spec, db.get_message_by_name(spec.name)
-        e2e_header = ("E2E_CRC", "E2E_COUNTER") if spec.e2e else ()
-        self.checks = []  # signals whose DBC range is narrower than their raw field
-        for s in spec.signals:
-            if s.name not in e2e_header and s.raw_limits() != s.raw_range():
-                self.checks.append((s.name, s.minimum - s.tolerance, s.maximum + s.tolerance,
-                                    {k for k, _ in s.choices}))
-        self.wraps = tuple((s.name, s.wrap, s.modulus) for s in spec.signals if s.wrap != "NONE")
+    def __init__(self, spec: MessageSpec) -> None:
+        self.spec = spec
+        # the signals whose DBC range is narrower than their raw field, with cantools'
+        # tolerance (|scale| * 1e-6); E2E_COUNTER 15 is an E2E error, found before
+        self.checks = [(s.name, float(s.minimum or 0) - abs(s.scale) * 1e-6,
+                        float(s.maximum or 0) + abs(s.scale) * 1e-6, set(s.choices or ()))
+                       for s in spec.signals if raw_limits(s) != raw_range(s)]
+        self.wraps = tuple((name, wrap, 1 << spec.signal(name).length)
+                           for name, wrap in spec.wraps.items())
         secoc = spec.secoc
         self.macs = {} if secoc is None else dict.fromkeys(
             ("SECOC_MAC", SECOC_HOP_MAC) if secoc.has_hop_mac else ("SECOC_MAC",), 0)
@@ -205,7 +205,7 @@ class Codec:
     def __init__(self, dbc_path: str | os.PathLike[str] | None = None,
                  security: Credentials | None = None) -> None:
         self.spec: ProtocolSpec = load_spec(dbc_path)
-        self._messages = {n: _Message(m, self.spec.db) for n, m in self.spec.messages.items()}
+        self._messages = {n: _Message(m) for n, m in self.spec.messages.items()}
         self._by_id = {m.spec.frame_id: m for m in self._messages.values()}
         self._layouts = {kind: sample_frames(self.spec, kind) for kind in SAMPLE_LAYOUTS}
         self._resolved: dict[tuple[str, Identity], str] = {}
@@ -297,11 +297,11 @@ class Codec:
             values |= m.macs
             values["SECOC_FRESHNESS"] = freshness
         try:
-            data = bytearray(m.db.encode(values, scaling=True, padding=False, strict=True))
+            data = bytearray(m.spec.db.encode(values, scaling=True, padding=False, strict=True))
         except Exception as exc:  # cantools: EncodeError, KeyError, ValueError, OverflowError
             raise EncodeError(f"message {message}: {exc}") from None
         if e2e is not None:  # the CRC covers the authentic PDU, not the trailer
-            data[e2e.crc_byte] = p11_crc(e2e.seed, _pdu(data, e2e.length), e2e.crc_byte)
+            data[e2e.crc_byte] = p11_crc(e2e.seed, data[:e2e.length], e2e.crc_byte)
         if secoc is not None and self._secoc is not None:
             self._secoc.sign(m.spec, data, freshness)
         return can.Message(arbitration_id=m.spec.frame_id, is_extended_id=False,
@@ -353,10 +353,11 @@ class Codec:
             if len(data) != spec.length or msg.dlc != spec.length:
                 raise _Rejected(Rejection.WRONG_DLC, f"message {spec.name}: DLC {msg.dlc} "
                                 f"with {len(data)} data bytes, expected {spec.length}")
-            values = m.db.decode(data, decode_choices=False, scaling=True)
+            values: dict[str, Any] = m.spec.db.decode(  # type: ignore[assignment]
+                data, decode_choices=False, scaling=True)  # numbers, by signal name
             if (e2e := spec.e2e) is not None:
                 counter = int(values["E2E_COUNTER"])
-                crc = p11_crc(e2e.seed, _pdu(data, e2e.length), e2e.crc_byte)
+                crc = p11_crc(e2e.seed, data[:e2e.length], e2e.crc_byte)
                 if crc != values["E2E_CRC"] or counter > P11_MAX_COUNTER:
                     raise _Rejected(Rejection.E2E_ERROR, f"message {spec.name}: E2E_CRC "
                                     f"0x{values['E2E_CRC']:02x} (computed 0x{crc:02x}), "
@@ -401,11 +402,6 @@ class Codec:
 
 
 _SECOC_REJECTIONS = frozenset({Rejection.BAD_MAC, Rejection.REPLAYED, Rejection.STALE})
-
-
-def _pdu(data: bytearray | bytes, length: int) -> bytearray | bytes:
-    """The first ``length`` bytes (the authentic PDU), or all when that is the frame."""
-    return data if length in (0, len(data)) else data[:length]
 
 
 def _signal_values(record: EncodableRecord, layouts: dict[type[Sample], Layout]

@@ -153,7 +153,7 @@ class SecOCState:
                     tags.append(("SECOC_HOP_MAC", Authenticator(hop), s.hop_mac_byte, s.data_id,
                                  f"{forwarder}'s" if s.rx else
                                  f"{signer}'s for {forwarder} (link key)"))
-                elif s.rx and tags and node.upper() in m.receivers:
+                elif s.rx and tags and node.upper() in m.db.receivers:
                     raise SecurityError(f"Codec: node {node}: {m.name} is the {forwarder}'s "
                                         f"to forward: verifying it needs the {forwarder}'s key")
         self._next: dict[int, int] = {}  # the next freshness counter per SecOCDataId

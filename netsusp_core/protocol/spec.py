@@ -1,6 +1,10 @@
 """The protocol as read from the DBC (package data, ``netsusp_dbc``): loaded once with
 cantools (strict) and checked against netsusp's rules (docs/protocol.md, *Signals*,
 *Authentication*, *End-to-end protection*; each failure names message and signal).
+
+cantools' own objects carry the layout, scaling, ranges, value tables, comments, senders
+and receivers (:attr:`MessageSpec.db`, :attr:`MessageSpec.signals`); what is netsusp's is
+read from the DBC's attributes once: the wrap rules, E2E and SecOC settings, send type.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 import cantools
+from cantools.database.can import Message, Signal
 
 import netsusp_dbc
 from netsusp_core.errors import ProtocolError
@@ -20,8 +25,8 @@ from netsusp_core.errors import ProtocolError
 from .e2e import P11_MAX_COUNTER, p11_seed
 from .records import Identity
 
-__all__ = ["FD_LENGTHS", "SECOC_TRAILER", "SECOC_HOP_MAC", "SignalSpec", "E2ESpec",
-           "SecOCSpec", "MessageSpec", "ProtocolSpec", "default_dbc_path", "load_spec"]
+__all__ = ["FD_LENGTHS", "SECOC_TRAILER", "SECOC_HOP_MAC", "E2ESpec", "SecOCSpec",
+           "MessageSpec", "ProtocolSpec", "load_spec", "raw_range", "raw_limits"]
 
 #: NetsuspWrap: TICK and COUNT travel mod 2**bits (receivers unwrap or difference them);
 #: SATURATE is a counter that sticks at its maximum on encode.
@@ -40,69 +45,20 @@ _PROFILES = {"CMAC32": SECOC_TRAILER, "CMAC32_HOP": (*SECOC_TRAILER, SECOC_HOP_M
 _TWIN = {"_TX": (Identity.TX, "_RX"), "_RX": (Identity.RX, "_TX")}
 
 
-def default_dbc_path(frame_format: Literal["classic", "fd"] = "classic") -> Path:
-    """The DBC shipped with netsusp for ``frame_format`` (``dbc/netsusp.dbc``,
-    ``dbc/netsusp_fd.dbc`` in the repository)."""
-    try:
-        return Path(netsusp_dbc.path(frame_format))
-    except ValueError as exc:
-        raise ProtocolError(str(exc)) from None
+def raw_range(sig: Signal) -> tuple[int, int]:
+    """Smallest and largest raw value the bit field of ``sig`` holds."""
+    if sig.is_signed:
+        return -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    return 0, (1 << sig.length) - 1
 
 
-@dataclass(frozen=True, slots=True)
-class SignalSpec:
-    """One DBC signal: layout, physical scaling and range, value table, wrap rule."""
-
-    name: str
-    start: int
-    length: int
-    byte_order: str
-    is_signed: bool
-    scale: float
-    offset: float
-    minimum: float
-    maximum: float
-    unit: str
-    choices: tuple[tuple[int, str], ...]
-    wrap: WrapKind
-    comment: str
-
-    @property
-    def resolution(self) -> float:
-        """Physical value of one raw step, ``|scale|``."""
-        return abs(self.scale)
-
-    @property
-    def is_integer(self) -> bool:
-        """Integer-valued (scale 1, offset 0): carried exactly."""
-        return self.scale == 1 and self.offset == 0
-
-    @property
-    def modulus(self) -> int:
-        """``2**length``: the modulus of a wrapping signal."""
-        return 1 << self.length
-
-    @property
-    def tolerance(self) -> float:
-        """cantools' tolerance on ``[minimum, maximum]`` when encoding, ``resolution * 1e-6``."""
-        return self.resolution * 1e-6
-
-    def raw_range(self) -> tuple[int, int]:
-        """Smallest and largest raw value the bit field holds."""
-        if self.is_signed:
-            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
-        return 0, (1 << self.length) - 1
-
-    def raw_limits(self, tolerance: float = 0.0) -> tuple[int, int]:
-        """The raw values of ``[minimum - tolerance, maximum + tolerance]``, ascending."""
-        lo, hi = sorted(round((v - self.offset) / self.scale)
-                        for v in (self.minimum - tolerance, self.maximum + tolerance))
-        return lo, hi
-
-    def layout_key(self) -> tuple[object, ...]:
-        """Everything that defines the signal on the wire (not comments or receivers)."""
-        return (self.name, self.start, self.length, self.byte_order, self.is_signed, self.scale,
-                self.offset, self.minimum, self.maximum, self.unit, self.choices, self.wrap)
+def raw_limits(sig: Signal, tolerance: float = 0.0) -> tuple[int, int]:
+    """The raw values of ``[minimum - tolerance, maximum + tolerance]``, ascending (the
+    range is set: :func:`load_spec` refuses a signal without one)."""
+    lo, hi = sorted(round((v - sig.offset) / sig.scale)
+                    for v in (float(sig.minimum or 0) - tolerance,
+                              float(sig.maximum or 0) + tolerance))
+    return lo, hi
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,10 +70,10 @@ class E2ESpec:
     crc_byte: int
     max_delta_counter: int
     #: COUNTER: the counter's sequence is checked; STAMP: receivers order by STAMP instead.
-    sequence: Literal["COUNTER", "STAMP"] = "COUNTER"
+    sequence: Literal["COUNTER", "STAMP"]
     #: Bytes the CRC covers from the start: the whole frame, or the authentic PDU (the
-    #: bytes before a SecOC trailer).  0: the whole frame (a spec made by hand).
-    length: int = 0
+    #: bytes before a SecOC trailer).
+    length: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,16 +91,12 @@ class SecOCSpec:
     #: CMAC32_HOP: the DBC node that forwards it (its RX identity's transmitter); "" for
     #: CMAC32 (no hop tag).  SECOC_HOP_MAC is, on a TX identity, the signer's tag with its
     #: link key for the forwarder; on an RX identity the forwarder's own.
-    forwarder: str = ""
-    #: The SecOCDataId SECOC_MAC covers: the TX identity's (end to end); 0: ``data_id``.
-    mac_data_id: int = 0
+    forwarder: str
+    #: The SecOCDataId SECOC_MAC covers: the TX identity's, whichever identity this is
+    #: (end to end).
+    end_to_end_id: int
     #: An RX identity (forwarded): its hop tag is the forwarder's.
-    rx: bool = False
-
-    @property
-    def end_to_end_id(self) -> int:
-        """The data ID of SECOC_MAC: the TX identity's, whichever identity this is."""
-        return self.mac_data_id or self.data_id
+    rx: bool
 
     @property
     def has_hop_mac(self) -> bool:
@@ -182,21 +134,23 @@ class MessageSpec:
     logical: str
     identity: Identity | None
     senders: tuple[str, ...]
-    signals: tuple[SignalSpec, ...]
+    #: cantools' signals of the message: layout, scaling, range, unit, value table, comment.
+    signals: tuple[Signal, ...]
     e2e: E2ESpec | None
     send_type: SendType
     cycle_time_ms: int | None
     frames_per_cycle: int
-    comment: str
     #: A CAN FD frame (``VFrameFormat`` StandardCAN_FD), with bit-rate switch (``CANFD_BRS``).
-    is_fd: bool = False
-    bitrate_switch: bool = False
-    #: The DBC nodes that receive any of its signals.
-    receivers: tuple[str, ...] = ()
+    is_fd: bool
+    bitrate_switch: bool
     #: SecOC authentication (the CAN FD DBC), else None.
-    secoc: SecOCSpec | None = None
+    secoc: SecOCSpec | None
+    #: The NetsuspWrap of each signal that wraps (the others: NONE).
+    wraps: dict[str, WrapKind]
+    #: cantools' message: it encodes and decodes; comment and receivers are its.
+    db: Message
 
-    def signal(self, name: str) -> SignalSpec:
+    def signal(self, name: str) -> Signal:
         """The signal called ``name`` (ProtocolError if there is none)."""
         for sig in self.signals:
             if sig.name == name:
@@ -204,11 +158,20 @@ class MessageSpec:
         raise ProtocolError(f"message {self.name} has no signal {name!r}")
 
     @property
-    def payload_signals(self) -> tuple[SignalSpec, ...]:
+    def payload_signals(self) -> tuple[Signal, ...]:
         """Signals other than the E2E header and the SecOC trailer."""
         header = (("E2E_CRC", "E2E_COUNTER") if self.e2e else ()) + (
             _PROFILES["CMAC32_HOP"] if self.secoc else ())
         return tuple(s for s in self.signals if s.name not in header)
+
+    def layout(self) -> list[tuple[object, ...]]:
+        """Per signal, everything that defines it on the wire (not comments or receivers):
+        name, start, length, byte order, signedness, scale, offset, minimum, maximum, unit,
+        value table, wrap."""
+        return [(s.name, s.start, s.length, s.byte_order, s.is_signed, s.scale, s.offset,
+                 s.minimum, s.maximum, s.unit or "",
+                 tuple(sorted((int(k), str(v)) for k, v in (s.choices or {}).items())),
+                 self.wraps.get(s.name, "NONE")) for s in self.signals]
 
 
 class ProtocolSpec:
@@ -272,7 +235,8 @@ def _need(ok: object, message: str) -> None:
         raise ProtocolError(message)
 
 
-def _signal(msg: Any, sig: Any, db: Any) -> SignalSpec:
+def _signal(msg: Message, sig: Signal, db: Any) -> WrapKind:
+    """Check one signal against netsusp's rules; its NetsuspWrap."""
     where = f"DBC: message {msg.name}: signal {sig.name}"
     _need(not (sig.is_float or sig.is_multiplexer or sig.multiplexer_ids),
           f"{where} is float or multiplexed; netsusp uses plain fixed point")
@@ -281,29 +245,22 @@ def _signal(msg: Any, sig: Any, db: Any) -> SignalSpec:
           f"{where} is big-endian; netsusp signals are Intel (little-endian) but the SecOC trailer")
     wrap = _attribute(sig, db, "NetsuspWrap") or "NONE"
     _need(wrap in ("NONE", "TICK", "COUNT", "SATURATE"), f"{where} has NetsuspWrap {wrap!r}")
-    spec = SignalSpec(
-        name=sig.name, start=int(sig.start), length=int(sig.length),
-        byte_order=str(sig.byte_order), is_signed=bool(sig.is_signed), scale=sig.scale,
-        offset=sig.offset, minimum=float(sig.minimum), maximum=float(sig.maximum),
-        unit=sig.unit or "", choices=tuple(sorted((int(k), str(v)) for k, v in
-                                                  (sig.choices or {}).items())),
-        wrap=cast(WrapKind, wrap), comment=sig.comment or "",
-    )
-    _need(math.isfinite(spec.scale) and spec.scale != 0, f"{where} has scale {spec.scale}")
-    # The declared range, widened by cantools' own tolerance, must round into the bit
-    # field: then a strictly encoded value can never wrap silently.
-    lo, hi = spec.raw_limits(spec.tolerance)
-    raw_lo, raw_hi = spec.raw_range()
-    _need(raw_lo <= lo and hi <= raw_hi, f"{where} range [{spec.minimum}, {spec.maximum}] does "
-          f"not fit its {'signed' if spec.is_signed else 'unsigned'} {spec.length}-bit field "
+    _need(math.isfinite(sig.scale) and sig.scale != 0, f"{where} has scale {sig.scale}")
+    # The declared range, widened by cantools' own tolerance (|scale| * 1e-6), must round
+    # into the bit field: then a strictly encoded value can never wrap silently.
+    lo, hi = raw_limits(sig, abs(sig.scale) * 1e-6)
+    raw_lo, raw_hi = raw_range(sig)
+    _need(raw_lo <= lo and hi <= raw_hi, f"{where} range [{float(sig.minimum or 0)}, "
+          f"{float(sig.maximum or 0)}] does not fit its "
+          f"{'signed' if sig.is_signed else 'unsigned'} {sig.length}-bit field "
           f"(raw {lo}..{hi}, field {raw_lo}..{raw_hi})")
-    _need(wrap == "NONE" or (not spec.is_signed and spec.is_integer and spec.minimum == 0
-                             and spec.maximum == raw_hi),
+    _need(wrap == "NONE" or (not sig.is_signed and (sig.scale, sig.offset) == (1, 0)
+                             and sig.minimum == 0 and sig.maximum == raw_hi),
           f"{where} wraps ({wrap}): it must be unsigned, scale 1, offset 0, range [0, {raw_hi}]")
-    return spec
+    return cast(WrapKind, wrap)
 
 
-def _e2e(msg: Any, db: Any, by_name: dict[str, SignalSpec], length: int) -> E2ESpec | None:
+def _e2e(msg: Message, db: Any, by_name: dict[str, Signal], length: int) -> E2ESpec | None:
     profile = _attribute(msg, db, "E2EProfile") or "NONE"
     if profile == "NONE":
         return None
@@ -319,8 +276,8 @@ def _e2e(msg: Any, db: Any, by_name: dict[str, SignalSpec], length: int) -> E2ES
     if crc is None or counter is None:
         raise ProtocolError(f"{where}: E2E-protected messages need E2E_CRC and E2E_COUNTER")
     for sig, bits, align in ((crc, 8, 8), (counter, 4, 4)):
-        _need((sig.length, sig.is_signed, sig.is_integer, sig.byte_order, sig.start % align)
-              == (bits, False, True, "little_endian", 0),
+        _need((sig.length, sig.is_signed, sig.scale, sig.offset, sig.byte_order, sig.start
+               % align) == (bits, False, 1, 0, "little_endian", 0),
               f"{where}: {sig.name} must be an unsigned, aligned {bits}-bit Intel signal")
     _need((counter.minimum, counter.maximum) == (0, P11_MAX_COUNTER),
           f"{where}: E2E_COUNTER range must be [0|{P11_MAX_COUNTER}]")
@@ -333,8 +290,8 @@ def _e2e(msg: Any, db: Any, by_name: dict[str, SignalSpec], length: int) -> E2ES
                    cast(Literal["COUNTER", "STAMP"], sequence), length)
 
 
-def _secoc(msg: Any, db: Any, by_name: dict[str, SignalSpec], tx: Any, rx: Any
-           ) -> SecOCSpec | None:
+def _secoc(msg: Message, db: Any, by_name: dict[str, Signal], tx: Message | None,
+           rx: Message | None) -> SecOCSpec | None:
     """The SecOC trailer: SECOC_FRESHNESS, SECOC_MAC (and, CMAC32_HOP, SECOC_HOP_MAC), 32-bit
     unsigned big-endian, byte-aligned, the frame's last 8 (12) bytes.  ``tx``, ``rx``: the
     cantools messages of its forwarded pair (else None)."""
@@ -358,13 +315,14 @@ def _secoc(msg: Any, db: Any, by_name: dict[str, SignalSpec], tx: Any, rx: Any
           "SecOC trailer")
     for i, name in enumerate(trailer):
         sig, first = by_name.get(name), pdu + 4 * i  # big-endian: the MSB is bit 7 of first
-        _need(sig is not None and (sig.length, sig.is_signed, sig.is_integer, sig.byte_order,
-                                   sig.start) == (32, False, True, "big_endian", 8 * first + 7),
+        _need(sig is not None and (sig.length, sig.is_signed, sig.scale, sig.offset,
+                                   sig.byte_order, sig.start)
+              == (32, False, 1, 0, "big_endian", 8 * first + 7),
               f"{where}: {name} must be an unsigned 32-bit big-endian signal in bytes "
               f"{first}..{first + 3} (the SecOC trailer, SecOCProfile {profile})")
-    for sig in by_name.values():  # cantools (strict) rules out overlaps; nothing may follow
-        _need(sig.name in trailer or sig.start + sig.length <= 8 * pdu, f"{where}: signal "
-              f"{sig.name} reaches into the SecOC trailer (bytes {pdu}..{msg.length - 1})")
+    for s in by_name.values():  # cantools (strict) rules out overlaps; nothing may follow
+        _need(s.name in trailer or s.start + s.length <= 8 * pdu, f"{where}: signal "
+              f"{s.name} reaches into the SecOC trailer (bytes {pdu}..{msg.length - 1})")
     _need(profile != "CMAC32_HOP" or (rx is not None and rx.senders), f"{where}: SecOCProfile "
           "CMAC32_HOP needs a forwarded message (a TX/RX pair, the RX identity with a "
           "transmitter: the forwarder)")
@@ -372,19 +330,20 @@ def _secoc(msg: Any, db: Any, by_name: dict[str, SignalSpec], tx: Any, rx: Any
     is_rx = rx is not None and msg is rx
     tx_id = _attribute(tx, db, "SecOCDataId") if is_rx else data_id
     return SecOCSpec(data_id, str(signer[0]) if signer else "", pdu,
-                     str(rx.senders[0]) if profile == "CMAC32_HOP" else "",
-                     int(tx_id) if isinstance(tx_id, int) else 0, is_rx)
+                     str(rx.senders[0]) if rx is not None and profile == "CMAC32_HOP" else "",
+                     int(tx_id) if isinstance(tx_id, int) else data_id, is_rx)
 
 
-def _message(msg: Any, db: Any, messages: dict[str, Any]) -> MessageSpec:
+def _message(msg: Message, db: Any, messages: dict[str, Message]) -> MessageSpec:
     where = f"DBC: message {msg.name}"
     _need(not msg.is_extended_frame and msg.frame_id <= 0x7FF,
           f"{where}: netsusp uses standard 11-bit IDs only")
     _need(not msg.is_container and msg.length in (FD_LENGTHS if msg.is_fd else range(9)),
           f"{where}: length {msg.length} is not a {'CAN FD' if msg.is_fd else 'classic CAN'} "
           "frame length")
-    signals = tuple(_signal(msg, s, db) for s in msg.signals)
-    by_name = {s.name: s for s in signals}
+    wraps: dict[str, WrapKind] = {s.name: w for s in msg.signals
+                                  if (w := _signal(msg, s, db)) != "NONE"}
+    by_name = {s.name: s for s in msg.signals}
     identity, logical, pair = None, msg.name, {}
     for suffix, (ident, other) in _TWIN.items():
         if msg.name.endswith(suffix) and msg.name[: -len(suffix)] + other in messages:
@@ -397,15 +356,14 @@ def _message(msg: Any, db: Any, messages: dict[str, Any]) -> MessageSpec:
           f"{where}: a CYCLIC message needs GenMsgCycleTime > 0")
     return MessageSpec(
         name=msg.name, frame_id=int(msg.frame_id), length=int(msg.length), logical=logical,
-        identity=identity, senders=tuple(msg.senders), signals=signals,
+        identity=identity, senders=tuple(msg.senders), signals=tuple(msg.signals),
         e2e=_e2e(msg, db, by_name, secoc.pdu_length if secoc else int(msg.length)),
         send_type=cast(SendType, send_type),
         cycle_time_ms=int(msg.cycle_time) if msg.cycle_time else None,
         frames_per_cycle=int(_attribute(msg, db, "NetsuspFramesPerCycle") or 1),
-        comment=msg.comment or "", is_fd=bool(msg.is_fd),
+        is_fd=bool(msg.is_fd),
         bitrate_switch=bool(msg.is_fd) and str(_attribute(msg, db, "CANFD_BRS")) == "1",
-        receivers=tuple(sorted({str(r) for s in msg.signals for r in (s.receivers or ())})),
-        secoc=secoc,
+        secoc=secoc, wraps=wraps, db=msg,
     )
 
 
@@ -425,8 +383,7 @@ def _load(path: Path) -> ProtocolSpec:
         where, partner = f"DBC: message {m.name}", spec.partner(m)
         # MaxDeltaCounter may differ: the RX side sees the network's losses and order.
         _need(partner is None or (
-            [s.layout_key() for s in m.signals] == [s.layout_key() for s in partner.signals]
-            and m.length == partner.length
+            m.layout() == partner.layout() and m.length == partner.length
             and _secoc_kind(m.secoc) == _secoc_kind(partner.secoc)
             and (m.e2e and m.e2e.data_id) == (partner.e2e and partner.e2e.data_id)),
             f"{where}: layout, E2E data ID or SecOC profile differs from "
@@ -449,9 +406,10 @@ def _secoc_kind(s: SecOCSpec | None) -> tuple[object, ...] | None:
 
 
 def load_spec(path: str | os.PathLike[str] | None = None) -> ProtocolSpec:
-    """Load, validate and cache the protocol (default: the DBC shipped with netsusp).
+    """Load, validate and cache the protocol (default: the classic DBC shipped with netsusp,
+    ``netsusp_dbc.path()``).
 
     ProtocolError if the file cannot be read, is not a strict DBC or breaks a netsusp
     rule; the message names the message and signal.
     """
-    return _load(Path(path).resolve() if path is not None else default_dbc_path().resolve())
+    return _load(Path(path if path is not None else netsusp_dbc.path()).resolve())

@@ -50,7 +50,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import netsusp_dbc
+import netsusp_dbc  # noqa: E402
 from netsusp_core.protocol import (  # noqa: E402
     ActuatorCommand,
     Codec,

@@ -284,8 +284,6 @@ def _e2e(msg: Message, db: Any, by_name: dict[str, Signal], length: int) -> E2ES
     sequence = _attribute(msg, db, "NetsuspE2ESequence") or "COUNTER"
     _need(sequence == "COUNTER" or (sequence == "STAMP" and "STAMP" in by_name),
           f"{where}: NetsuspE2ESequence {sequence!r} (STAMP needs a STAMP)")
-    _need(counter.start + counter.length <= 8 * length, f"{where}: the E2E header must lie in "
-          f"the first {length} bytes (the authentic PDU)")
     return E2ESpec(data_id, p11_seed(data_id), crc.start // 8, max_delta,
                    cast(Literal["COUNTER", "STAMP"], sequence), length)
 
@@ -320,9 +318,8 @@ def _secoc(msg: Message, db: Any, by_name: dict[str, Signal], tx: Message | None
               == (32, False, 1, 0, "big_endian", 8 * first + 7),
               f"{where}: {name} must be an unsigned 32-bit big-endian signal in bytes "
               f"{first}..{first + 3} (the SecOC trailer, SecOCProfile {profile})")
-    for s in by_name.values():  # cantools (strict) rules out overlaps; nothing may follow
-        _need(s.name in trailer or s.start + s.length <= 8 * pdu, f"{where}: signal "
-              f"{s.name} reaches into the SecOC trailer (bytes {pdu}..{msg.length - 1})")
+    # The trailer's signals now fill its bytes: cantools (strict) refuses any other signal
+    # that reaches into them, the E2E header too, so both lie in the authentic PDU.
     _need(profile != "CMAC32_HOP" or (rx is not None and rx.senders), f"{where}: SecOCProfile "
           "CMAC32_HOP needs a forwarded message (a TX/RX pair, the RX identity with a "
           "transmitter: the forwarder)")

@@ -149,11 +149,12 @@ def test_a_node_is_at_most_150_lines(node: str) -> None:
 
 
 #: Issue 16 asks for at most 1,300 lines.  Everything that is not the wire has moved out
-#: (key storage, the nodes' counts, receive filters, bus physics: 3,200 -> 1,512 lines) and
-#: what is left is the DBC model and its load-time checks, the codec, the records, SecOC
-#: and E2E (docs/protocol.md, *What the wire package holds*); below that only by squeezing
-#: code or dropping checks.  The target is missed; this limit keeps the package from growing.
-WIRE_LINES = 1520
+#: (key storage, the nodes' counts, receive filters, bus physics: 3,200 -> 1,512 lines), the
+#: signals are cantools' own objects (1,463) and what is left is the DBC model and its
+#: load-time checks, the codec, the records, SecOC and E2E
+#: (docs/protocol.md, *What the wire package holds*); below that only by squeezing code or
+#: dropping checks.  The target is missed; this limit keeps the package from growing.
+WIRE_LINES = 1470
 
 
 def test_the_wire_does_not_grow_past_its_measured_size() -> None:

@@ -142,8 +142,8 @@ class _Rejected(Exception):
 
 
 class _Message:
-    """One DBC message prepared once: cantools' message, the receive range checks, the
-    wrap rules, the trailer's MACs sent as zeros until signed, the record it carries."""
+    """One DBC message prepared once: the receive range checks, the wrap rules, the
+    trailer's MACs sent as zeros until signed, the record it carries."""
 
     __slots__ = ("spec", "checks", "wraps", "macs", "part", "fields")
 

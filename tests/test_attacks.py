@@ -142,7 +142,10 @@ def test_an_implausible_command_is_refused_and_the_actuator_recovers(summary: di
     run, clean = summary[name], summary["classic_clean"]
     rating = load_scenario(ROOT / "tests" / "data" / "scenarios_valid"
                            / "virtual_faults.toml").actuator.max_force_n
-    assert run["sent"].get("big_force", 0) >= 30, run["sent"]
+    # one forgery per SYNC it hears in its ticks (40): how many it hears depends on the load
+    # (a full socket drops datagrams on the udp tier: 27 seen on a loaded machine); what it
+    # sent must be refused, counted and raise the alarm, which the lines below check
+    assert run["sent"].get("big_force", 0) > 0, run["sent"]
     assert run["implausible"] > 0 and run["max_abs_u"] <= rating, run
     assert run["security"]["events"].get("IMPLAUSIBLE"), run["security"]
     assert run["security"]["alarm"] is True and "plant" in run["security"]["raised_by"]

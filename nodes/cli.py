@@ -156,7 +156,7 @@ def open_bus(args: argparse.Namespace, prefix: str | None = None, *,
         except host.NamespaceError as exc:
             raise BusError(f"cannot open CAN bus {where}: {exc.strerror}") from None
     try:
-        return can.Bus(**config)
+        bus = can.Bus(**config)
     except Exception as exc:  # each python-can backend raises its own types
         hint = ""
         if isinstance(exc, OSError) and exc.errno == errno.EAFNOSUPPORT:
@@ -166,6 +166,8 @@ def open_bus(args: argparse.Namespace, prefix: str | None = None, *,
         elif isinstance(exc, ImportError | NameError):  # e.g. kvaser without canlib
             hint = f" (python-can's {config['interface']} backend lacks its driver library)"
         raise BusError(f"cannot open CAN bus {where}: {exc}{hint}") from exc
+    host.deep_receive_queue(bus)
+    return bus
 
 
 def bus_argv(config: dict[str, Any], prefix: str | None = None) -> list[str]:

@@ -15,9 +15,13 @@ import signal
 import socket
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # (the netns helper imports this module: no python-can at run time)
+    import can
 
 __all__ = ["PARENT_ENV", "die_with_parent", "socketcan_state", "NamespaceError", "interfaces",
-           "is_private", "has_multicast_route", "check_udp_allowed"]
+           "is_private", "has_multicast_route", "check_udp_allowed", "deep_receive_queue"]
 
 #: The environment variable that gives a child process its parent's pid.
 PARENT_ENV = "NETSUSP_PARENT_PID"
@@ -96,3 +100,27 @@ def check_udp_allowed() -> None:
             "udp_multicast outside a private network namespace would send the bus to the "
             f"network (interfaces {', '.join(interfaces())}): use make run's --transport udp, "
             "or python -m netsusp_nodes.run.netns CMD (NETSUSP_UDP_ANY_NETWORK=1 if you mean it)"))
+
+
+def deep_receive_queue(bus: can.BusABC, size: int = 8 << 20) -> None:
+    """Ask for an 8 MiB receive queue on ``bus``'s socket (SocketCAN, udp_multicast; the
+    kernel caps it at net.core.rmem_max, 4 MiB here, unless we are root: SO_RCVBUFFORCE).
+
+    A flood, or a node or recorder the machine's load holds up for a while, must not push
+    the genuine frames out of it: in lockstep a frame lost by the transport stalls the run
+    (seen on the udp tier with every attacker at once on a loaded machine: the sensor waited
+    30 s for a PLANT_TRUTH its 208 KiB default queue had dropped).  What the recorder loses
+    anyway shows in the report (:func:`netsusp_nodes.watch.buslog.missing_frames`)."""
+    sock = getattr(bus, "socket", None)  # socketcan
+    if sock is None:  # udp_multicast keeps its socket inside a helper object
+        sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is None:
+        return
+    for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if option is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, option, size)
+            return
+        except OSError:
+            continue

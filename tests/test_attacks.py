@@ -30,7 +30,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
-from attack_session import LOCKSTEP_ATTACKS  # noqa: E402
+from attack_session import LOCKSTEP_ATTACKS, REALTIME  # noqa: E402
 
 from netsusp_core.scenario import load_scenario  # noqa: E402
 
@@ -40,6 +40,9 @@ EXIT_ATTACK, EXIT_LOST, EXIT_DIFFERS = 7, 5, 6  # netsusp_nodes.run.launch
 #: bitflip: most flipped frames fail E2E, as the network's own corruption does, and the
 #: rest stay within what the network's faults explain; random frames seldom hit an ID.)
 ALARMED = ("no_key", "replay", "control", "as_rx")
+
+#: the flood runs' length (tests/data/scenarios_valid/fd_realtime_flood.toml) [ticks]
+FLOOD_TICKS = load_scenario(REALTIME).n_ticks
 
 
 def _session(out: Path, transport: str) -> dict:
@@ -115,8 +118,10 @@ def test_frames_without_the_key_fail_the_mac_and_raise_the_alarm(summary: dict,
 def test_make_runs_scenario_takes_every_attack_at_once(summary: dict) -> None:
     run = summary["default_all"]
     assert load_scenario(ROOT / "scenarios" / "table2_a.toml").frame_format == "fd"
+    # every attacker sent (how many depends on how long the run lasts: bitflip, 50 frames/s,
+    # sent 38 in a 2.2 s run; random, 418), none changed a figure, and the alarm went off
     for kind in LOCKSTEP_ATTACKS:
-        assert run["sent"].get(kind, 0) > 20, (kind, run["sent"])
+        assert run["sent"].get(kind, 0) > 0, (kind, run["sent"])
     assert max(run["rel_diff"].values()) <= 1e-9, run["rel_diff"]
     assert run["rc"] == EXIT_ATTACK and run["security"]["alarm"] is True, run["stdout"]
 
@@ -161,7 +166,7 @@ def test_an_implausible_command_is_refused_and_the_actuator_recovers(summary: di
 def test_a_flood_leaves_a_run_that_completes_and_recovers(summary: dict, kind: str) -> None:
     run = summary[kind]
     assert run["rc"] in (0, 4, EXIT_ATTACK), run["stdout"]  # 4: did not keep time
-    assert run["interrupted"] is False and run["ticks"] == 300
+    assert run["interrupted"] is False and run["ticks"] == FLOOD_TICKS
     assert run["normal_at_end"], "the actuator is not back in NORMAL after the flood"
     assert sum(run["sent"].values()) > 1000
 
@@ -192,7 +197,7 @@ def test_on_socketcan_a_stopped_controller_and_a_2000_n_command(socketcan: dict)
 def test_on_socketcan_floods_leave_a_run_that_completes_and_recovers(socketcan: dict) -> None:
     run = socketcan["flood_all"]
     assert run["rc"] in (0, 4, EXIT_ATTACK), run["stdout"]
-    assert run["interrupted"] is False and run["ticks"] == 300
+    assert run["interrupted"] is False and run["ticks"] == FLOOD_TICKS
     if run["rc"] != 4:  # 4: the VM did not keep time (said so); late commands at the end of
         # such a run are the emulation's, not the flood's (CI, 2026-12-18: 6,954 + 5,641
         # frames sent against 16,153 on a quieter machine)

@@ -241,7 +241,7 @@ def test_a_killed_controller_is_restarted_and_rejoins_while_the_actuator_is_fail
          "--transport", "udp", "--results", str(tmp_path), "--run-id", "run", "--restart"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     run = tmp_path / "run"
-    _wait_for_ticks(run, launcher, frames=100 * 15)  # ~100 ticks of 15 frames: 10 s in
+    _wait_for_ticks(run, launcher, frames=50 * 15)  # ~50 ticks of 15 frames: 5 s in
     (pid,) = [p for p in _node_pids(run)
               if b"netsusp_nodes.controller" in Path(f"/proc/{p}/cmdline").read_bytes()]
     os.kill(pid, signal.SIGKILL)

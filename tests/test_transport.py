@@ -162,3 +162,29 @@ def test_the_multicast_route_is_read_from_the_route_table(tmp_path) -> None:
     assert has_multicast_route(str(routed))
     assert not has_multicast_route(str(bare)) and not has_multicast_route(str(host))
     assert not has_multicast_route(str(tmp_path / "missing"))
+
+
+def test_a_nodes_bus_gets_a_deep_receive_queue(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every bus a node opens (nodes/cli.py open_bus) asks for an 8 MiB receive queue: a
+    node the machine holds up for a moment must not lose a lockstep frame to a full socket.
+    Checked on a real UDP socket where udp_multicast keeps it (kernel doubles the figure;
+    without root it is capped at net.core.rmem_max)."""
+    import socket
+    import types
+
+    from netsusp_nodes import cli, host
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    default = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    fake = types.SimpleNamespace(_multicast=types.SimpleNamespace(_socket=sock))
+    monkeypatch.setattr(cli.can, "Bus", lambda **config: fake)
+    monkeypatch.setattr(host, "check_udp_allowed", lambda: None)
+    args = cli.argparse.Namespace(interface="udp_multicast", channel="239.74.163.2",
+                                  bus_kwargs={})
+    try:
+        assert cli.open_bus(args) is fake
+        got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        cap = int(Path("/proc/sys/net/core/rmem_max").read_text()) * 2
+        assert got > default and got >= min(2 * (8 << 20), cap), (default, got)
+    finally:
+        sock.close()

@@ -27,7 +27,6 @@ import os
 import re
 import secrets
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -357,7 +356,7 @@ def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
             except Exception as exc:  # each python-can backend raises its own types
                 raise BusError(f"cannot open CAN bus {config['interface']}:"
                                f"{config.get('channel')}: {exc}") from exc
-            _deep_receive_queue(buses[-1])
+            host.deep_receive_queue(buses[-1])
         labels = [str(c.get("channel")) if c["interface"] == "socketcan" else f"udp{i}"
                   for i, c in enumerate(configs)]
         recorder = supervise.Recorder(list(zip(buses, labels, strict=True)), [logger, progress])
@@ -401,26 +400,6 @@ def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
     if outcome.kind == "done" and progress.first_tick_at is not None:
         phases.save(**{f"{key}__first_tick_s": progress.first_tick_at - progress.started})
     return outcome
-
-
-def _deep_receive_queue(bus: can.BusABC, size: int = 8 << 20) -> None:
-    """Ask for an 8 MiB receive queue on the recorder's socket (the kernel caps it at
-    net.core.rmem_max unless we are root: SO_RCVBUFFORCE): a flood must not push the
-    genuine frames out of it.  What is lost anyway shows in the report
-    (:func:`netsusp_nodes.watch.buslog.missing_frames`)."""
-    sock = getattr(bus, "socket", None)  # socketcan
-    if sock is None:  # udp_multicast keeps its socket inside a helper object
-        sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if sock is None:
-        return
-    for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-        if option is None:
-            continue
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, option, size)
-            return
-        except OSError:
-            continue
 
 
 def _failed(run_dir: Path, status: int) -> int:

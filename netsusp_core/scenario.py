@@ -163,6 +163,21 @@ class ChannelSpec:
     realtime_jitter_ms: float = 0.0
 
 
+#: The full car's controllers: four corner designs, or one central design (docs/vehicle.md).
+VehicleController = Literal["corner", "central"]
+#: The priority assignments of the car's frames (netsusp_core.canbus.vehicle_bus.ASSIGNMENTS;
+#: spelled here too: the core's scenario does not import the bus layer).
+PriorityAssignment = Literal["rate-monotonic", "corners first", "reversed"]
+
+
+@dataclass(frozen=True)
+class VehicleSettings:
+    """The ``[vehicle]`` table: which controller runs and the frames' priority assignment."""
+
+    controller: VehicleController = "corner"
+    priority: PriorityAssignment = "rate-monotonic"
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything one run needs; build the engine objects with :meth:`loop_spec`."""
@@ -190,6 +205,9 @@ class Scenario:
     actuator: ActuatorRating | None = ActuatorRating()
     #: ``[network] model = "can"``: the bus the packets cross; None: the random channels.
     network: BusSettings | None = None
+    #: ``[vehicle]``: the full car's four corners on one bus (docs/vehicle.md, *Running the
+    #: full car*); None: the quarter car.
+    vehicle: VehicleSettings | None = None
     #: :meth:`system` and :meth:`design`, once computed (not copied by ``replace``).
     _cache: dict[str, object] = field(default_factory=dict, init=False, repr=False,
                                       compare=False)
@@ -393,6 +411,16 @@ class NetworkTable(Table):
                               "again, a node at TEC 256 goes bus-off"] = 0.0
 
 
+class VehicleTable(Table):
+    """``[vehicle]``: the full car, 7 DOF, its four corners on one bus (docs/vehicle.md)."""
+
+    controller: Annotated[VehicleController, "corner: four quarter-car designs (the "
+                          "scenario's controller); central: one design on the full model"
+                          ] = "corner"
+    priority: Annotated[PriorityAssignment, "the frames' CAN IDs (docs/vehicle.md s. 7)"
+                        ] = "rate-monotonic"
+
+
 class ScenarioFile(Table):
     """A scenario file's keys as given (checked by :func:`netsusp_core.schema.load`)."""
 
@@ -419,6 +447,7 @@ class ScenarioFile(Table):
     network: NetworkTable = NetworkTable()
     sensor_to_controller: ChannelTable = ChannelTable()
     controller_to_actuator: ChannelTable = ChannelTable()
+    vehicle: Annotated[VehicleTable | None, "absent: the quarter car"] = None
 
 
 def default_name(stem: str) -> str:
@@ -513,7 +542,7 @@ def _network(f: ScenarioFile, T: float) -> tuple[BusSettings | None,
     bus = BusSettings(dbc=f.frame_format.value, bitrate=n.bitrate, data_bitrate=n.data_bitrate,
                       queue=n.queue, background_load=n.background_load,
                       bit_error_rate=n.bit_error_rate)
-    if n.queue != "priority":
+    if n.queue != "priority" or f.vehicle is not None:  # the car: its m given (_vehicle_rules)
         return bus, {}
     try:
         return bus, bus_model().bounds(bus, T)
@@ -627,6 +656,7 @@ def _build(f: ScenarioFile, default_name: str) -> Scenario:
     road = _road(f.road, plant)
     w = f.weights
     fs = f.failsafe
+    _vehicle_rules(f)
     bus, bounds = _network(f, T)
     sc = _channel("sensor_to_controller", f.sensor_to_controller, T, n_ticks, duration,
                   bounds.get("sensor_to_controller"))
@@ -659,7 +689,43 @@ def _build(f: ScenarioFile, default_name: str) -> Scenario:
         actuator=(ActuatorRating(f.actuator.max_force_n, f.actuator.max_rate_n_per_s)
                   if f.actuator.enabled else None),
         network=bus,
+        vehicle=None if f.vehicle is None else VehicleSettings(f.vehicle.controller,
+                                                               f.vehicle.priority),
     )
+
+
+def _toml(value: object) -> str:
+    return str(value).lower() if isinstance(value, bool) else show(value)
+
+
+def _vehicle_rules(f: ScenarioFile) -> None:
+    """What the full car's run needs (``[vehicle]``): its frames are the vehicle DBC's
+    (CAN FD) on one CAN bus; its stages have no watchdog, rating or road observer yet, the
+    lockstep run is the one checked against the offline prediction; its buffers' bounds
+    are given (the car's holistic analysis takes up to a minute: docs/vehicle.md s. 7)."""
+    if f.vehicle is None:
+        return
+    rules = [
+        ("network.model", f.network.model, "can", "the four corners share one CAN bus"),
+        ("frame_format", f.frame_format.value, "fd", "the vehicle DBC's frames are CAN FD"),
+        ("mode", f.mode.value, "lockstep", "the full car runs in lockstep only (so far)"),
+        ("road_information", f.road_information.value, "paper",
+         "the full car's controllers know w(k)"),
+        ("failsafe.enabled", f.failsafe.enabled, False,
+         "the full car's stages have no watchdog yet"),
+        ("actuator.enabled", f.actuator.enabled, False,
+         "the full car's stages have no actuator rating yet"),
+    ]
+    for key, got, need, why in rules:
+        if got != need:
+            raise ScenarioError(f"{key}: must be {_toml(need)} with [vehicle] ({why}), got "
+                                f"{_toml(got)}")
+    for section in ("sensor_to_controller", "controller_to_actuator"):
+        if getattr(f, section).delay_bound_s == "rta":
+            raise ScenarioError(f"{section}.delay_bound_s: 'rta' is not available with "
+                                "[vehicle] (the car's analysis takes up to a minute: "
+                                "scripts/vehicle_table.py --rta gives its m); give "
+                                "delay_bound_samples")
 
 
 def scenario_from_toml(text: str, *, default_name: str = "scenario") -> Scenario:

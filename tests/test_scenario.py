@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+import netsusp_core.canbus  # noqa: F401  (registers the bus of model = "can": can_bus_demo)
 from netsusp_core.errors import ScenarioError
 from netsusp_core.experiments import load_paper_tables
 from netsusp_core.scenario import load_scenario
@@ -35,6 +36,14 @@ EXPECTED = {
     "realtime_fraction_out_of_range.toml": "realtime.deadline_miss_fraction: must be in",
     "realtime_unknown_limit.toml": "realtime.max_jitter_ms: unknown key",
     "realtime_lateness_not_positive.toml": "realtime.lateness_p99_ms: must be in \\(0, inf\\)",
+    "vehicle_bad_priority.toml": "vehicle.priority: must be one of 'rate-monotonic', "
+                                 "'corners first', 'reversed', got 'lowest first'",
+    "vehicle_bad_controller.toml": "vehicle.controller: must be one of 'corner', 'central', "
+                                   "got 'decentral'",
+    "vehicle_random_network.toml": "network.model: must be 'can' with \\[vehicle\\] \\(the four "
+                                   "corners share one CAN bus\\), got 'random'",
+    "vehicle_with_watchdog.toml": "failsafe.enabled: must be false with \\[vehicle\\]",
+    "vehicle_rta.toml": "sensor_to_controller.delay_bound_s: 'rta' is not available with",
 }
 
 
@@ -69,6 +78,15 @@ def test_all_shipped_scenarios_load_and_build() -> None:
         sc = load_scenario(f)
         spec = sc.loop_spec()
         assert spec.n_ticks == sc.n_ticks
+
+
+def test_the_full_vehicle_scenario_loads_with_its_table() -> None:
+    sc = load_scenario(ROOT / "scenarios" / "full_vehicle.toml")
+    assert sc.vehicle is not None and sc.vehicle.priority == "rate-monotonic"
+    assert sc.network is not None and sc.network.background_load == 0.5
+    assert (sc.m_sc, sc.m_ca, sc.failsafe, sc.actuator) == (1, 1, None, None)
+    quarter = load_scenario(ROOT / "scenarios" / "table2_a.toml")
+    assert quarter.vehicle is None
 
 
 def test_shipped_sweep_grids_load() -> None:

@@ -14,23 +14,28 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import cast
 
 import numpy as np
 
 import netsusp_core.canbus  # noqa: F401  (registers the bus of [network] model = "can")
+from netsusp_core.canbus.vehicle_bus import Assignment, VehicleBusFates, corner_specs, vehicle_fates
 from netsusp_core.channels import ChannelModel
 from netsusp_core.design import design
-from netsusp_core.errors import EncodeError
+from netsusp_core.errors import EncodeError, ParameterError
 from netsusp_core.loop import RoadInformation, Wire
 from netsusp_core.protocol.codec import sample_frames
 from netsusp_core.protocol.records import Identity, SensorSample
-from netsusp_core.protocol.spec import MessageSpec, SignalSpec, load_spec
+from netsusp_core.protocol.spec import MessageSpec, ProtocolSpec, SignalSpec, load_spec
 from netsusp_core.scenario import Scenario
 from netsusp_core.simulator import BatchResult, LoopSpec, simulate
 from netsusp_core.types import FloatArray
+from netsusp_core.vehicle_loop import VehicleRun, simulate_vehicle
+from netsusp_core.vehicle_stages import vehicle_model
 
 __all__ = ["Quantiser", "signal_quantiser", "sample_quantiser", "force_quantiser", "dbc_wire",
-           "offline_prediction", "passive_prediction"]
+           "offline_prediction", "passive_prediction", "vehicle_wire", "vehicle_bus_fates",
+           "vehicle_prediction"]
 
 
 # -- what the wire does to physical values: cantools' rule, raw = round((value - offset) /
@@ -77,7 +82,10 @@ def signal_quantiser(
 
 def sample_quantiser(dbc_path: str | os.PathLike[str] | None = None) -> Quantiser:
     """What the controller decodes of a sensor packet: (..., 5) x1..x4, v -> same shape."""
-    spec = load_spec(dbc_path)
+    return _sample_quantiser(load_spec(dbc_path))
+
+
+def _sample_quantiser(spec: ProtocolSpec) -> Quantiser:
     items = [(spec.resolve(logical, Identity.RX), name)
              for logical, sigs in sample_frames(spec, SensorSample) for name in sigs]
     return _quantiser([(m, m.signal(s)) for m, s in items])
@@ -92,7 +100,47 @@ def force_quantiser(dbc_path: str | os.PathLike[str] | None = None) -> Quantiser
 def dbc_wire(dbc_path: str | os.PathLike[str] | None = None) -> Wire:
     """The bus's rounding of samples and forces, read from the DBC (cantools' rule, the
     quantisers below), for :func:`netsusp_core.simulator.simulate`."""
-    return Wire(sample=sample_quantiser(dbc_path), force=force_quantiser(dbc_path))
+    return _wire(load_spec(dbc_path))
+
+
+def _wire(spec: ProtocolSpec) -> Wire:
+    force = spec.resolve("ACTUATOR_CMD", Identity.RX)
+    return Wire(sample=_sample_quantiser(spec),
+                force=_quantiser([(force, force.signal("FORCE"))]))
+
+
+def vehicle_wire(assignment: Assignment) -> Wire:
+    """The full car's rounding: one corner's (every corner's frames have its layout)."""
+    return _wire(corner_specs(assignment)[0])
+
+
+def vehicle_bus_fates(scenario: Scenario) -> VehicleBusFates:
+    """The car's bus run for the scenario's seed: every corner's packet fates, the frames'
+    IDs of its priority assignment (:func:`~netsusp_core.canbus.vehicle_bus.vehicle_fates`,
+    no response-time analysis); computed once per scenario object."""
+    cached = scenario._cache.get("vehicle_fates")
+    if cached is None:
+        if scenario.vehicle is None or scenario.network is None:
+            raise ParameterError(f"scenario {scenario.name}: the car's bus needs [vehicle] and "
+                                 "[network] model = 'can'")
+        cached = scenario._cache["vehicle_fates"] = vehicle_fates(
+            scenario.network, scenario.sample_period_s, scenario.n_ticks, scenario.m_sc,
+            scenario.m_ca, scenario.vehicle.priority, scenario.seed, analysis=False)
+    return cast(VehicleBusFates, cached)
+
+
+def vehicle_prediction(scenario: Scenario) -> VehicleRun:
+    """The offline prediction of a full-car run (``[vehicle]``): the bus's fates
+    (:func:`vehicle_bus_fates`), the road of the seed (:func:`~netsusp_core.vehicle_stages.
+    vehicle_model`), the DBC's rounding, composed by :class:`~netsusp_core.vehicle_loop.
+    VehicleLoop` -- what a lockstep run of the nodes must reproduce (S = 1)."""
+    model, fates = vehicle_model(scenario), vehicle_bus_fates(scenario)
+    assert scenario.vehicle is not None
+    return simulate_vehicle(model.car, model.controller, systems=model.systems,
+                            designs=model.designs, central=model.central,
+                            ticks=scenario.n_ticks, seeds=1, rng=None,
+                            weights=scenario.weights, arrivals=(fates.sample, fates.command),
+                            phases=model.phases, wire=vehicle_wire(scenario.vehicle.priority))
 
 
 def offline_prediction(

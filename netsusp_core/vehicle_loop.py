@@ -25,7 +25,7 @@ import numpy as np
 from netsusp_core.buffers import NO_STAMP
 from netsusp_core.design import Design
 from netsusp_core.errors import ParameterError
-from netsusp_core.loop import SAMPLE_WIDTH, BufferedStage, ControllerStage, LoopRoad
+from netsusp_core.loop import SAMPLE_WIDTH, BufferedStage, ControllerStage, LoopRoad, Wire
 from netsusp_core.metrics import cost_j, rms
 from netsusp_core.road import RoadFeed
 from netsusp_core.system import CostWeights, NetworkedSystem
@@ -34,7 +34,8 @@ from netsusp_core.vehicle import FullCar
 from netsusp_core.vehicle_design import CentralLaw
 
 __all__ = ["VehiclePlantStage", "CornerControllers", "CentralController", "VehicleLoop",
-           "VehicleRun", "simulate_vehicle", "rest_state"]
+           "VehicleRun", "simulate_vehicle", "vehicle_controller", "vehicle_figures",
+           "rest_state"]
 
 
 def rest_state(car: FullCar, zr: FloatArray) -> FloatArray:
@@ -87,6 +88,7 @@ class VehiclePlantStage:
         car, road = self.car, self.feed.at(k)
         rel = [b.release(k) for b in self.buffers]
         u = np.vstack([r.value for r in rel])
+        self.stamps = np.vstack([r.stamp for r in rel])  # (4, S): what each buffer 2 released
         if 0 <= k < self.y.shape[0]:
             self.y[k] = car.C @ self.x + car.E @ u + road[14:26]
             self.u[k], self.fresh[k] = u, np.vstack([r.fresh for r in rel])
@@ -95,7 +97,10 @@ class VehiclePlantStage:
 
 
 class VehicleController(Protocol):
-    """What the loop needs of a controller: four sample inputs, four commands out."""
+    """What the loop needs of a controller: four sample inputs, four commands out (and its
+    four buffers 1, for a node that offers each packet as it comes)."""
+
+    buffers: list[BufferedStage]
 
     def offer(self, k: int, samples: FloatArray, arrives: BoolArray) -> None: ...
 
@@ -120,6 +125,8 @@ class CornerControllers:
         self.stages = [
             ControllerStage(s, d.law, LoopRoad(s, corner_phases[:, c], law=d.law, ticks=ticks))
             for c, (s, d) in enumerate(zip(systems, designs, strict=True))]
+        #: Each corner's buffer 1 (a node offers what it receives to its corner's).
+        self.buffers: list[BufferedStage] = list(self.stages)
 
     def offer(self, k: int, samples: FloatArray, arrives: BoolArray) -> None:
         for c, stage in enumerate(self.stages):
@@ -206,19 +213,25 @@ class CentralController:
 
 
 class VehicleLoop:
-    """One period of the full car's loop, composed once (the order of ``Loop.tick``)."""
+    """One period of the full car's loop, composed once (the order of ``Loop.tick``);
+    ``wire``: what the channels do to the values (the DBC's rounding), default nothing."""
 
-    def __init__(self, plant: VehiclePlantStage, controller: VehicleController) -> None:
-        self.plant, self.controller = plant, controller
+    def __init__(self, plant: VehiclePlantStage, controller: VehicleController,
+                 wire: Wire | None = None) -> None:
+        self.plant, self.controller, self.wire = plant, controller, wire or Wire()
 
     def tick(self, k: int, sample_arrives: BoolArray, command_arrives: BoolArray
              ) -> tuple[FloatArray, BoolArray]:
         """Tick k; arrivals (4, S) per corner channel.  Returns u(k) (4, S) and buffer 1's
         freshness (4, S)."""
-        self.controller.offer(k, self.plant.sample(k), sample_arrives)
+        samples = self.plant.sample(k)
+        if self.wire.sample is not None:
+            samples = np.stack([self.wire.carry_sample(s) for s in samples])
+        self.controller.offer(k, samples, sample_arrives)
         u, fresh = self.controller.step(k)
+        carried = self.wire.carry_force(u)
         for c, b in enumerate(self.plant.buffers):
-            b.offer(k, u[c][None, :], command_arrives[c])
+            b.offer(k, carried[c][None, :], command_arrives[c])
         self.plant.step(k)
         return u, fresh
 
@@ -242,8 +255,9 @@ def simulate_vehicle(car: FullCar, controller: Literal["corner", "central", "pas
                      systems: list[NetworkedSystem], designs: list[Design] | None,
                      central: CentralLaw | None, delta_sc: float = 1.0,
                      delta_ca: float = 1.0, ticks: int, seeds: int,
-                     rng: np.random.Generator, weights: CostWeights,
-                     arrivals: tuple[BoolArray, BoolArray] | None = None) -> VehicleRun:
+                     rng: np.random.Generator | None, weights: CostWeights,
+                     arrivals: tuple[BoolArray, BoolArray] | None = None,
+                     phases: FloatArray | None = None, wire: Wire | None = None) -> VehicleRun:
     """Run the full car's loop offline, S = ``seeds`` loops at once.
 
     Randomness comes from ``rng`` only, in this order: the phases (S, 2p), the sample
@@ -256,12 +270,24 @@ def simulate_vehicle(car: FullCar, controller: Literal["corner", "central", "pas
     (ticks, 4) bool: True where the packet stamped k of a corner is usable at its release
     (a bus run, :func:`netsusp_core.canbus.vehicle_bus.vehicle_fates`); every seed shares
     them (only the road phases are drawn) and the deltas must stay 1.
+
+    ``phases`` (S, 2p): the road's phases given instead of drawn (with ``arrivals`` too,
+    ``rng`` may be None: nothing is drawn); ``wire``: the DBC's rounding of samples and
+    forces (:func:`netsusp_core.prediction.vehicle_prediction`).
     """
     if not (0.0 <= delta_sc <= 1.0 and 0.0 <= delta_ca <= 1.0):
         raise ParameterError(f"delta_sc, delta_ca must be in [0, 1], got {delta_sc}, {delta_ca}")
     m_sc, m_ca = systems[0].m_sc, systems[0].m_ca
-    phases = rng.uniform(0.0, 2.0 * np.pi, size=(seeds, 2 * car.road.track.p))
+    if (phases is None or arrivals is None) and rng is None:
+        raise ParameterError("simulate_vehicle: rng is needed to draw the phases or fates")
+    if phases is None:
+        assert rng is not None
+        phases = rng.uniform(0.0, 2.0 * np.pi, size=(seeds, 2 * car.road.track.p))
+    elif phases.shape != (seeds, 2 * car.road.track.p):
+        raise ParameterError(f"phases have shape {phases.shape}, the run needs "
+                             f"{(seeds, 2 * car.road.track.p)}")
     if arrivals is None:
+        assert rng is not None
         sc = rng.random((ticks, 4, seeds)) < delta_sc
         ca = rng.random((ticks, 4, seeds)) < delta_ca
     else:
@@ -275,23 +301,39 @@ def simulate_vehicle(car: FullCar, controller: Literal["corner", "central", "pas
                                      f"{(ticks, 4)}")
         sc, ca = (np.broadcast_to(a[:, :, None], (ticks, 4, seeds)) for a in given)
     plant = VehiclePlantStage(car, m_ca, phases, ticks)
-    ctrl: VehicleController
-    if controller == "central":
-        if central is None:
-            raise ParameterError("controller 'central' needs central=CentralLaw")
-        ctrl = CentralController(car, central, phases, ticks)
-    else:
-        if designs is None:
-            raise ParameterError(f"controller {controller!r} needs the corner designs")
-        ctrl = CornerControllers(systems, designs, car.road.corner_phases(phases), ticks)
-    loop = VehicleLoop(plant, ctrl)
+    ctrl = vehicle_controller(car, controller, systems=systems, designs=designs,
+                              central=central, phases=phases, ticks=ticks)
+    loop = VehicleLoop(plant, ctrl, wire)
     sc_fresh = np.zeros((ticks, 4, seeds), dtype=bool)
     for k in range(ticks):
         sc_fresh[k] = loop.tick(k, sc[k], ca[k])[1]
-    y = plant.y.reshape(ticks, 4, 3, seeds).transpose(3, 1, 0, 2)  # (S, 4, N, 3)
-    u = plant.u.transpose(2, 1, 0)  # (S, 4, N)
+    pds = ((~sc_fresh[m_sc:]).sum(axis=(0, 1)) + (~plant.fresh[m_ca:]).sum(axis=(0, 1)))
+    return vehicle_figures(plant, ticks, weights, pds.astype(np.float64))
+
+
+def vehicle_controller(car: FullCar, controller: Literal["corner", "central", "passive"], *,
+                       systems: list[NetworkedSystem], designs: list[Design] | None,
+                       central: CentralLaw | None, phases: FloatArray, ticks: int
+                       ) -> VehicleController:
+    """The corner controllers (``designs``: the corner or the passive ones) or the central
+    one (``central``), for the road ``phases`` (S, 2p)."""
+    if controller == "central":
+        if central is None:
+            raise ParameterError("controller 'central' needs central=CentralLaw")
+        return CentralController(car, central, phases, ticks)
+    if designs is None:
+        raise ParameterError(f"controller {controller!r} needs the corner designs")
+    return CornerControllers(systems, designs, car.road.corner_phases(phases), ticks)
+
+
+def vehicle_figures(plant: VehiclePlantStage, ticks: int, weights: CostWeights,
+                    pds: FloatArray) -> VehicleRun:
+    """The figures of the first ``ticks`` ticks of the plant's trace, S loops: eq. (8) and
+    the RMS per corner; ``pds`` (S,) the holds the receivers counted."""
+    S = plant.y.shape[-1]
+    y = plant.y[:ticks].reshape(ticks, 4, 3, S).transpose(3, 1, 0, 2)  # (S, 4, N, 3)
+    u = plant.u[:ticks].transpose(2, 1, 0)  # (S, 4, N)
     j = cost_j(y, u, weights)
     r = rms(y, axis=2)  # (S, 4, 3)
-    pds = ((~sc_fresh[m_sc:]).sum(axis=(0, 1)) + (~plant.fresh[m_ca:]).sum(axis=(0, 1)))
     return VehicleRun(j=j, j_total=j.sum(axis=1), sma=r[..., 0], sd=r[..., 1], td=r[..., 2],
-                      u_rms=rms(u, axis=2), pds=pds.astype(np.float64))
+                      u_rms=rms(u, axis=2), pds=pds)

@@ -14,8 +14,11 @@ takes the quarter car's per-tick loop messages from it and only copies them per 
   0x021 + 4 r); other assignments renumber the same frames at run time;
 * E2EDataId: the quarter car's + 0x100 (c + 1) (one per logical message), SecOCDataId:
   the frame's own ID (one per identity), as the FD DBC's rule;
-* the cyclic messages (NODE_STATUS_*, FAULT_STATS) are left out: the study is the loop's
-  frames against the other ECUs' traffic.
+* the cyclic messages (NODE_STATUS_*, FAULT_STATS) once, as in the quarter car (IDs
+  0x701 .. 0x780, below every loop frame and every other ECU's): the nodes' heartbeats and
+  the injector's barrier of a live run (docs/nodes.md, *The full car*).  The bus study
+  leaves them out (:func:`~netsusp_core.canbus.vehicle_bus.vehicle_spec`: the loop's
+  frames against the other ECUs' traffic).
 
 ``--check`` exits 1 if the file on disk differs from what this script writes
 (tests/test_vehicle_bus.py runs it).
@@ -72,6 +75,9 @@ def build() -> str:
             name = corner_message(role, corner)
             messages.append(_copy(db.get_message_by_name(role), name, ids[name],
                                   0x100 * (c + 1), corner))
+    for m in db.messages:  # the nodes' heartbeats and the injector's FAULT_STATS, as they are
+        if m.name.startswith("NODE_STATUS_") or m.name == "FAULT_STATS":
+            messages.append(_copy(m, m.name, m.frame_id, 0, ""))
     messages.sort(key=lambda m: m.frame_id)
     out = cantools.database.Database(messages=messages, nodes=db.nodes, version=db.version,
                                      dbc_specifics=copy.deepcopy(db.dbc), strict=True)

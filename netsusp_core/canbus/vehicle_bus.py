@@ -40,7 +40,7 @@ from typing import Literal, get_args
 import numpy as np
 
 import netsusp_dbc
-from netsusp_core.channels import BusSettings
+from netsusp_core.channels import BusSettings, ChannelRealisation
 from netsusp_core.errors import ParameterError
 from netsusp_core.protocol.spec import ProtocolSpec, load_spec
 from netsusp_core.types import BoolArray
@@ -61,7 +61,7 @@ from .network import (
 from .timing import ResponseTime, release_triggers, topology_response_times
 
 __all__ = ["Assignment", "ASSIGNMENTS", "CORNER_ROLES", "SYNC_NAME", "SYNC_ID",
-           "corner_message", "priority_order", "priority_ids", "vehicle_spec",
+           "corner_message", "priority_order", "priority_ids", "vehicle_spec", "corner_specs",
            "vehicle_loops", "vehicle_response_times", "VehicleBusFates", "vehicle_fates",
            "rta_samples"]
 
@@ -113,14 +113,34 @@ def priority_ids(assignment: Assignment) -> dict[str, int]:
 
 @functools.lru_cache(maxsize=len(ASSIGNMENTS))
 def vehicle_spec(assignment: Assignment) -> ProtocolSpec:
-    """The vehicle DBC's protocol with the IDs of ``assignment`` (layouts unchanged)."""
+    """The vehicle DBC's loop frames (SYNC and the corners') with the IDs of ``assignment``
+    (layouts unchanged); the nodes' cyclic frames are left out (the study's bus)."""
     spec = load_spec(netsusp_dbc.path("vehicle_fd"))
     ids = priority_ids(assignment)
-    if set(ids) != set(spec.messages):
+    if not set(ids) <= set(spec.messages):
         raise ParameterError(f"dbc/netsusp_vehicle_fd.dbc: messages {sorted(spec.messages)} "
-                             f"differ from the assignment's {sorted(ids)}")
-    return ProtocolSpec(spec.path, spec.db, {n: dataclasses.replace(m, frame_id=ids[n])
-                                             for n, m in spec.messages.items()})
+                             f"lack some of the assignment's {sorted(ids)}")
+    return ProtocolSpec(spec.path, spec.db, {n: dataclasses.replace(spec.messages[n],
+                                                                    frame_id=ids[n])
+                                             for n in spec.messages if n in ids})
+
+
+@functools.lru_cache(maxsize=len(ASSIGNMENTS))
+def corner_specs(assignment: Assignment) -> tuple[ProtocolSpec, ...]:
+    """Per corner FL, FR, RL, RR the protocol a node speaks for it: the corner's five
+    frames (IDs of ``assignment``) under the quarter car's logical names (PLANT_TRUTH,
+    SENSOR_SAMPLE_TX/_RX, ACTUATOR_CMD_TX/_RX: the codec's records), with SYNC and the
+    nodes' cyclic frames (NODE_STATUS_*, FAULT_STATS) shared by all four.  The message
+    names stay the vehicle DBC's (``SENSOR_SAMPLE_FL_TX``): one name, one frame."""
+    spec = load_spec(netsusp_dbc.path("vehicle_fd"))
+    ids = priority_ids(assignment)
+    own = {corner_message(r, c): (c, r.removesuffix("_TX").removesuffix("_RX"))
+           for r in CORNER_ROLES for c in CORNERS}
+    shared = {n: dataclasses.replace(m, frame_id=ids.get(n, m.frame_id))
+              for n, m in spec.messages.items() if n not in own}
+    return tuple(ProtocolSpec(spec.path, spec.db, {**shared, **{
+        n: dataclasses.replace(spec.messages[n], frame_id=ids[n], logical=logical)
+        for n, (c, logical) in own.items() if c == corner}}) for corner in CORNERS)
 
 
 def vehicle_loops(assignment: Assignment) -> list[LoopFrames]:
@@ -191,13 +211,16 @@ class VehicleBusFates:
     """One bus run of the car: per corner (columns FL, FR, RL, RR) whether the packet stamped
     k is usable at its release k + m, ``sample`` and ``command`` (K, 4) bool; per message
     its observed worst response (queued to end of frame) ``observed_s`` and its analysis
-    ``bounds``; ``load`` the bus's busy fraction over the run."""
+    ``bounds``; ``load`` the bus's busy fraction over the run; ``realisations`` per corner
+    its two channels' fates (sensor -> controller, controller -> actuator), each (1, K):
+    the delays the lockstep injector applies."""
 
     sample: BoolArray
     command: BoolArray
     observed_s: dict[str, float]
     bounds: dict[str, ResponseTime]
     load: float
+    realisations: tuple[tuple[ChannelRealisation, ChannelRealisation], ...] = ()
 
 
 def vehicle_fates(bus: BusSettings, period_s: float, n_ticks: int, m_sc: int, m_ca: int,
@@ -228,13 +251,11 @@ def vehicle_fates(bus: BusSettings, period_s: float, n_ticks: int, m_sc: int, m_
     can_bus = scenario_bus(bus, seed)
     run = run_loops(can_bus, background_streams(bus, seed), T, n_ticks, loops,
                     background_mailbox=True)
-    sample, command = [], []
-    for c, lf in enumerate(loops):
-        sc, ca = loop_fates(run.sample_delivered[:, c], run.command_delivered[:, c],
-                            run.controller_at, can_bus, lf.sync, T, m_sc, m_ca)
-        sample.append(sc.usable[0])
-        command.append(ca.usable[0])
-    return VehicleBusFates(np.stack(sample, axis=1), np.stack(command, axis=1),
+    fates = tuple(loop_fates(run.sample_delivered[:, c], run.command_delivered[:, c],
+                             run.controller_at, can_bus, lf.sync, T, m_sc, m_ca)
+                  for c, lf in enumerate(loops))
+    return VehicleBusFates(np.stack([sc.usable[0] for sc, _ in fates], axis=1),
+                           np.stack([ca.usable[0] for _, ca in fates], axis=1),
                            dict(run.responses),
                            vehicle_response_times(bus, T, assignment) if analysis else {},
-                           run.busy_s / run.horizon_s)
+                           run.busy_s / run.horizon_s, fates)

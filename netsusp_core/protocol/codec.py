@@ -191,6 +191,9 @@ class Codec:
     security : Credentials, optional
         The node's keys (:class:`netsusp_nodes.keyfile.Security`): sign and verify (CAN FD
         only: ProtocolError with a classic DBC).
+    spec : ProtocolSpec, optional
+        A protocol made from a DBC (instead of ``dbc_path``): one corner of the full car
+        (:func:`netsusp_core.canbus.vehicle_bus.corner_specs`).
 
     Examples
     --------
@@ -203,8 +206,9 @@ class Codec:
     """
 
     def __init__(self, dbc_path: str | os.PathLike[str] | None = None,
-                 security: Credentials | None = None) -> None:
-        self.spec: ProtocolSpec = load_spec(dbc_path)
+                 security: Credentials | None = None, *, spec: ProtocolSpec | None = None
+                 ) -> None:
+        self.spec: ProtocolSpec = load_spec(dbc_path) if spec is None else spec
         self._messages = {n: _Message(m, self.spec.db) for n, m in self.spec.messages.items()}
         self._by_id = {m.spec.frame_id: m for m in self._messages.values()}
         self._layouts = {kind: sample_frames(self.spec, kind) for kind in SAMPLE_LAYOUTS}

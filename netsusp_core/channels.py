@@ -36,6 +36,7 @@ from netsusp_core.types import BoolArray, IntArray
 __all__ = [
     "Forwarder",
     "Hop",
+    "Hops",
     "GilbertElliott",
     "Outage",
     "ChannelModel",
@@ -506,3 +507,59 @@ class Hop(Forwarder[Payload]):
         if periods_since_sync is not None:
             newest = max(newest, last_sync + math.floor(periods_since_sync) + 1)
         return min(newest, last_tick)
+
+
+class Hops(Generic[Payload]):
+    """One direction of the network for L loops sharing the bus (the full car's corners),
+    each loop's :class:`Hop` with its own fates; the quarter car has one.
+
+    A lockstep phase is a tick of the direction: it is through when every loop's sender
+    has finished it (:attr:`done`, the least of the hops'), and :meth:`flush` hands out
+    what every hop has due by then, in loop order.  The receiving stage waits for the
+    one FAULT_STATS of the phase: all corners' packets of that tick are out before it.
+    """
+
+    def __init__(self, hops: Sequence[Hop[Payload]]) -> None:
+        self.hops = tuple(hops)
+
+    @property
+    def done(self) -> int:
+        """The last tick every loop's sender has finished."""
+        return min(h.done for h in self.hops)
+
+    @property
+    def flushed(self) -> int:
+        """Lockstep: the last phase whose due frames went out."""
+        return self.hops[0].flushed
+
+    def next_due(self) -> float | None:
+        """When the earliest frame queued in any hop is due (None: nothing queued)."""
+        due = [t for h in self.hops if (t := h.next_due()) is not None]
+        return min(due) if due else None
+
+    def flush(self, horizon: Callable[[int], float]) -> list[Payload]:
+        """Lockstep: the next phase (at most :attr:`done`); its frames due by
+        ``horizon(phase)``, hop by hop (realtime: what is due now, phase as lockstep)."""
+        flushed = min(self.flushed + 1, self.done)
+        out: list[Payload] = []
+        for h in self.hops:
+            h.flushed = flushed
+            out += h.due(horizon(flushed))
+        return out
+
+    def due(self, upto: float) -> list[Payload]:
+        """Every hop's frames due by ``upto``."""
+        return [p for h in self.hops for p in h.due(upto)]
+
+    def through(self, last_tick: int, realtime: bool) -> bool:
+        return all(h.through(last_tick, realtime) for h in self.hops)
+
+    @property
+    def counts(self) -> Counter[str]:
+        """The hops' :attr:`Forwarder.counts` added."""
+        return sum((h.counts for h in self.hops), Counter())
+
+    def tally(self) -> dict[str, int]:
+        """Every count of :attr:`Forwarder.COUNTS` over the hops, zeros included."""
+        c = self.counts
+        return {name: c[name] for name in Forwarder.COUNTS}

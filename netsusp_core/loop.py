@@ -259,6 +259,12 @@ class BufferedStage:
                                   np.asarray(valid, dtype=bool))
         return None
 
+    @property
+    def buffers(self) -> list[BufferedStage]:
+        """The buffers a node offers packets to, by corner: the quarter car's stage is its
+        own one (the full car's stages have four: :mod:`netsusp_core.vehicle_stages`)."""
+        return [self]
+
     def release(self, k: int) -> Release:
         """The buffer's output at tick k, eq. (17) / (20) (k strictly increasing)."""
         value, stamp = self._buffer.release(k)
@@ -488,6 +494,11 @@ class ControllerStage(BufferedStage):
         self._valid = np.ones(S, dtype=bool)
         self.trace = None if ticks is None else _Trace(
             ticks, S, u=((), np.float64), fresh=((), bool), valid=((), bool))
+
+    @property
+    def law_name(self) -> str:
+        """The design's name (a key of :data:`netsusp_core.design.DESIGNS`)."""
+        return self.controller.law.name
 
     def step(self, k: int) -> ControllerStep:
         """Release buffer 1 (eq. (17)) and compute u(k) by law (16).

@@ -20,7 +20,7 @@ import numpy as np
 
 import netsusp_core.canbus  # noqa: F401  (registers the bus of [network] model = "can")
 from netsusp_core.canbus.vehicle_bus import Assignment, VehicleBusFates, corner_specs, vehicle_fates
-from netsusp_core.channels import ChannelModel
+from netsusp_core.channels import ChannelModel, ChannelRealisation
 from netsusp_core.design import design
 from netsusp_core.errors import EncodeError, ParameterError
 from netsusp_core.loop import RoadInformation, Wire
@@ -28,13 +28,13 @@ from netsusp_core.protocol.codec import sample_frames
 from netsusp_core.protocol.records import Identity, SensorSample
 from netsusp_core.protocol.spec import MessageSpec, ProtocolSpec, SignalSpec, load_spec
 from netsusp_core.scenario import Scenario
-from netsusp_core.simulator import BatchResult, LoopSpec, simulate
+from netsusp_core.simulator import BatchResult, LoopSpec, draw_realisation, simulate
 from netsusp_core.types import FloatArray
 from netsusp_core.vehicle_loop import VehicleRun, simulate_vehicle
 from netsusp_core.vehicle_stages import vehicle_model
 
 __all__ = ["Quantiser", "signal_quantiser", "sample_quantiser", "force_quantiser", "dbc_wire",
-           "offline_prediction", "passive_prediction", "vehicle_wire", "vehicle_bus_fates",
+           "offline_prediction", "passive_prediction", "vehicle_wire", "vehicle_bus_fates", "corner_fates",
            "vehicle_prediction"]
 
 
@@ -127,6 +127,17 @@ def vehicle_bus_fates(scenario: Scenario) -> VehicleBusFates:
             scenario.network, scenario.sample_period_s, scenario.n_ticks, scenario.m_sc,
             scenario.m_ca, scenario.vehicle.priority, scenario.seed, analysis=False)
     return cast(VehicleBusFates, cached)
+
+
+def corner_fates(scenario: Scenario) -> list[tuple[ChannelRealisation, ChannelRealisation]]:
+    """Per corner its two channels' fates for the scenario's seed (sensor -> controller,
+    controller -> actuator, each (1, K)): what the injector applies.  The quarter car: one
+    corner, the offline engine's draw (:func:`~netsusp_core.simulator.draw_realisation`);
+    the full car: its bus run (:func:`vehicle_bus_fates`)."""
+    if scenario.vehicle is not None:
+        return list(vehicle_bus_fates(scenario).realisations)
+    fates = draw_realisation(scenario.loop_spec(), [scenario.seed])
+    return [(fates.sensor_to_controller, fates.controller_to_actuator)]
 
 
 def vehicle_prediction(scenario: Scenario) -> VehicleRun:

@@ -26,10 +26,20 @@ from netsusp_core.channels import stream_rng
 from netsusp_core.design import Design
 from netsusp_core.errors import ParameterError
 from netsusp_core.failsafe import ActuatorMode
-from netsusp_core.loop import Actuation, BufferCounts, BufferedStage, ControllerStep, PlantStep
+from netsusp_core.loop import (
+    Actuation,
+    BufferCounts,
+    BufferedStage,
+    ControllerStage,
+    ControllerStep,
+    LoopRoad,
+    PlantStage,
+    PlantStep,
+)
 from netsusp_core.metrics import RunMetrics, run_metrics
 from netsusp_core.road import draw_phases
 from netsusp_core.scenario import Scenario
+from netsusp_core.simulator import road_phases
 from netsusp_core.system import CostWeights, NetworkedSystem
 from netsusp_core.types import FloatArray
 from netsusp_core.vehicle import CORNERS, FullCar, full_car
@@ -42,7 +52,7 @@ from netsusp_core.vehicle_design import (
 from netsusp_core.vehicle_loop import VehiclePlantStage, vehicle_controller
 
 __all__ = ["VehicleModel", "vehicle_model", "NodePlant", "NodeController", "sum_counts",
-           "car_metrics"]
+           "car_metrics", "node_plant", "node_controller", "corner_figures"]
 
 
 @dataclass(frozen=True)
@@ -176,3 +186,32 @@ class NodeController:
 
     def counts(self, ticks: int) -> BufferCounts:
         return sum_counts([b.counts(ticks) for b in self.buffers])
+
+
+def node_plant(sc: Scenario) -> PlantStage | NodePlant:
+    """The plant node's stage: the quarter car's (its watchdog, rating and trace) or, with
+    ``[vehicle]``, the full car's; its road from the seed's ``road`` stream."""
+    if sc.vehicle is not None:
+        return NodePlant(vehicle_model(sc), sc.n_ticks, sc.weights)
+    system = sc.system()
+    road = LoopRoad(system, road_phases(system.exo, [sc.seed]), ticks=sc.n_ticks)
+    return PlantStage(system, road, failsafe=sc.failsafe, ticks=sc.n_ticks, rating=sc.actuator)
+
+
+def node_controller(sc: Scenario) -> ControllerStage | NodeController:
+    """The controller node's stage: the quarter car's buffer 1 and law (16) (its road
+    information, its sensor-hold limit) or, with ``[vehicle]``, the full car's."""
+    if sc.vehicle is not None:
+        return NodeController(vehicle_model(sc), sc.n_ticks)
+    system = sc.system()
+    law = sc.design(system).law
+    road = LoopRoad(system, road_phases(system.exo, [sc.seed]), 1, law, sc.n_ticks)
+    return ControllerStage(system, law, road, sc.road_information, sc.failsafe)
+
+
+def corner_figures(stage: PlantStage | NodePlant, ticks: int) -> dict[str, dict[str, float]]:
+    """Per corner (FL ..) its figures (:meth:`NodePlant.corner_metrics`); none for the
+    quarter car (its one corner's are the run's)."""
+    if not isinstance(stage, NodePlant):
+        return {}
+    return {c: m.as_dict() for c, m in zip(CORNERS, stage.corner_metrics(ticks), strict=True)}

@@ -21,6 +21,7 @@ import can
 
 import netsusp_core.canbus  # noqa: F401  (registers the bus of [network] model = "can")
 from netsusp_core.alarm import WINDOW_TICKS, SecurityAlarm, alarm_threshold
+from netsusp_core.canbus.vehicle_bus import corner_specs
 from netsusp_core.errors import BusError, BusTimeoutError, ScenarioError
 from netsusp_core.protocol import (
     ActuatorCommand,
@@ -34,6 +35,7 @@ from netsusp_core.protocol import (
     NodeId,
     NodeState,
     NodeStatus,
+    ProtocolSpec,
     Record,
     Rejection,
     SensorSample,
@@ -47,7 +49,7 @@ from .receive import Receiver, can_filters
 from .reports import NodeReport
 from .tally import Tally
 
-__all__ = ["BARRIER_TIMEOUT_S", "HEARTBEAT_TIMEOUT_S", "Node"]
+__all__ = ["BARRIER_TIMEOUT_S", "HEARTBEAT_TIMEOUT_S", "Node", "scenario_codecs"]
 
 log = logging.getLogger("netsusp.nodes")
 
@@ -64,6 +66,27 @@ INTRUSION = frozenset({Rejection.BAD_MAC, Rejection.REPLAYED, Rejection.STALE})
 #: Dropped: a stamp or tick no sender can have made yet (beyond the newest SYNC), or
 #: outside the run.
 STAMP_OUT_OF_RUN = "STAMP_OUT_OF_RUN"
+
+def scenario_codecs(scenario: Scenario, security: Security | None = None
+                    ) -> tuple[Codec, ...]:
+    """One codec per corner the node speaks for: the quarter car's one (the scenario's DBC);
+    with ``[vehicle]`` four, each a corner's frames under the quarter car's records
+    (:func:`~netsusp_core.canbus.vehicle_bus.corner_specs`), SYNC and the cyclic frames in
+    the first (docs/nodes.md, *The full car*)."""
+    if scenario.vehicle is None:
+        return (Codec(scenario.dbc_path, security),)
+    return tuple(Codec(spec=spec, security=security)
+                 for spec in corner_specs(scenario.vehicle.priority))
+
+
+def _merged(codecs: Sequence[Codec]) -> ProtocolSpec:
+    """Every message of the codecs' DBC views, by name (one name, one frame)."""
+    if len(codecs) == 1:
+        return codecs[0].spec
+    first = codecs[0].spec
+    return ProtocolSpec(first.path, first.db, {n: m for c in codecs
+                                               for n, m in c.spec.messages.items()})
+
 
 class Node:
     """Base of the four nodes.
@@ -100,10 +123,18 @@ class Node:
         #: When each stage runs (the period's home on the node side): the clock's.
         self.schedule = clock.schedule
         self.more_buses = tuple(buses)
-        # classic or CAN FD, as the scenario says; authenticated with keys (FD only)
-        self.codec = Codec(scenario.dbc_path, security)
+        # classic or CAN FD, as the scenario says; authenticated with keys (FD only); the
+        # full car: a codec per corner (its frames), SYNC and the cyclic ones in the first
+        self.codecs = scenario_codecs(scenario, security)
+        self.codec = self.codecs[0]
+        #: Every message the node's codecs know, by name (IDs, filters, counts).
+        self.spec = _merged(self.codecs)
+        self._corner_of = {fid: c for c in reversed(range(len(self.codecs)))
+                           for fid in self.codecs[c].spec.by_id}  # shared frames: the first
+        #: The corner the frame being handled belongs to (0: the quarter car, shared frames).
+        self.rx_corner = 0
         #: What the node counts of the codec's results: rejections, E2E counters.
-        self.tally = Tally(self.codec.spec)
+        self.tally = Tally(self.spec)
         self._intrusions: dict[str, int] = {}  # rejected as forged/replayed since the log
         #: Refused frames counted, their rate against what the network's faults explain.
         self.alarm = SecurityAlarm(alarm_threshold(self._expected_events()))
@@ -126,10 +157,10 @@ class Node:
         self.status_period_s = self.cycle_s(f"NODE_STATUS_{self.node_id.name}")
         self.buses = (bus, *buses)
         reads = self.reads()
-        self._wanted = frozenset(self.codec.frame_id(n) for n in reads)
+        self._wanted = frozenset(self.spec.message(n).frame_id for n in reads)
         for b in self.buses:  # kernel filters where the backend has them (SocketCAN)
             if type(b)._apply_filters is not can.BusABC._apply_filters:
-                b.set_filters(can_filters(self.codec.spec, *reads))
+                b.set_filters(can_filters(self.spec, *reads))
         self.receiver = Receiver(self.buses, self._wanted)
         #: The bus the frame being handled came from.
         self.rx_bus: can.BusABC = bus
@@ -149,9 +180,19 @@ class Node:
         kind, ch = ((SensorSample, self.scenario.sensor_to_controller)
                     if self.barrier_channel is FaultChannel.SENSOR_TO_CONTROLLER
                     else (ActuatorCommand, self.scenario.controller_to_actuator))
-        frames = len(self.codec.messages(kind, Identity.RX))  # per packet
+        frames = len(self.corner_messages(kind, Identity.RX))  # per tick: a packet per corner
         faults = ch.model.corruption_probability + ch.model.duplicate_probability
         return float(WINDOW_TICKS * frames * faults)
+
+    def per_corner(self, kind: type[EncodableRecord], identity: Identity = Identity.TX
+                   ) -> list[tuple[str, ...]]:
+        """Per corner the DBC messages of a ``kind`` record (:meth:`Codec.messages`)."""
+        return [c.messages(kind, identity) for c in self.codecs]
+
+    def corner_messages(self, kind: type[EncodableRecord], identity: Identity = Identity.TX
+                        ) -> tuple[str, ...]:
+        """The DBC messages of ``kind`` of every corner, in order."""
+        return tuple(n for names in self.per_corner(kind, identity) for n in names)
 
     # -- subclass hooks ---------------------------------------------------------
     def reads(self) -> tuple[str, ...]:
@@ -200,10 +241,12 @@ class Node:
 
     # -- frames -----------------------------------------------------------------
     def send(self, records: Iterable[EncodableRecord | can.Message],
-             bus: can.BusABC | None = None) -> None:
-        """Encode and send in order; retries SocketCAN's full TX queue (ENOBUFS)."""
+             bus: can.BusABC | None = None, corner: int = 0) -> None:
+        """Encode (as ``corner``'s frames) and send in order; retries SocketCAN's full TX
+        queue (ENOBUFS)."""
+        codec = self.codecs[corner]
         for item in records:
-            frames = (item,) if isinstance(item, can.Message) else self.codec.encode(item)
+            frames = (item,) if isinstance(item, can.Message) else codec.encode(item)
             for frame in frames:
                 self._send_frame(frame, bus or self.bus)
 
@@ -277,7 +320,8 @@ class Node:
         if msg.arbitration_id not in self._wanted:  # software-filtered buses (udp, virtual)
             return 0
         self.rx_bus = bus
-        result = self.codec.decode(msg, reference_tick=self.tick)
+        self.rx_corner = corner = self._corner_of.get(msg.arbitration_id, 0)
+        result = self.codecs[corner].decode(msg, reference_tick=self.tick)
         self.tally.add(result)
         record = result.record
         if isinstance(record, SyncRecord) and record.period_us != self.schedule.period_us:
@@ -343,7 +387,8 @@ class Node:
     def frame_label(self, message: str | None, frame_id: int | None = None) -> str:
         """``0x020 ACTUATOR_CMD_RX``: a frame as the alarm counts it (its ID says who
         claims to have sent it, the DBC's sender)."""
-        fid = self.codec.frame_id(message) if frame_id is None and message else frame_id or 0
+        fid = self.spec.message(message).frame_id if frame_id is None and message else (
+            frame_id or 0)
         return f"0x{fid:03X} {message or '(not in the DBC)'}"
 
     def security_event(self, reason: str, frame: str, detail: str) -> None:

@@ -288,6 +288,12 @@ class Latency:
         self._sent: dict[int, float] = {}
         self.samples = array("d")  # [s]
 
+    @classmethod
+    def of_loop(cls, clock: Clock, m: int, period_s: float) -> Latency:
+        """PLANT_TRUTH(k) -> command k of a loop whose buffer 2 waits ``m`` samples: answers
+        up to 2 s (or 2 m + 2 ticks) late are kept."""
+        return cls(clock, max(2 * m + 2, math.ceil(2.0 / period_s)))
+
     def sent(self, stamp: int) -> None:
         self._sent[stamp] = self.clock.now()
         self._sent.pop(stamp - self.window, None)

@@ -6,6 +6,8 @@ packet's fate).  At tick k the stage releases stamp k - m_sc (or holds) and comp
 sent stamped k; w(k) comes from the road seed (``road_information = "paper"``) or the ROAD
 samples (``"observer"``).  Tick k runs when the clock opens its gate: lockstep, on the
 injector's FAULT_STATS(sensor->controller) of tick k; realtime, half a sample after SYNC(k).
+The full car: the four corner controllers or the central one, each corner's samples and
+commands in its own frames (docs/nodes.md, *The full car*).
 
     netsusp-controller --scenario scenarios/table2_a.toml -i socketcan -c vcan0
 """
@@ -17,7 +19,6 @@ from typing import Any
 
 import can
 
-from netsusp_core.loop import ControllerStage, LoopRoad
 from netsusp_core.protocol import (
     ActuatorCommand,
     DecodeResult,
@@ -30,7 +31,7 @@ from netsusp_core.protocol import (
     SensorSample,
     SyncRecord,
 )
-from netsusp_core.simulator import road_phases
+from netsusp_core.vehicle_stages import node_controller
 
 from .assembly import SampleAssembler
 from .base import Node
@@ -45,14 +46,12 @@ class ControllerNode(Node):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        sc = self.scenario
-        system = sc.system()
-        law = sc.design(system).law
-        road = LoopRoad(system, road_phases(system.exo, [sc.seed]), 1, law, self.n_ticks)
-        self.stage = ControllerStage(system, law, road, sc.road_information, sc.failsafe)
-        self.samples = self.codec.messages(SensorSample, Identity.RX)  # what the network delivers
-        self.assembler = SampleAssembler(SensorSample, layout=self.codec.sample_frames(
-            SensorSample), max_pending=system.m_sc + 4)
+        self.stage = node_controller(self.scenario)  # the quarter car's, or the full car's
+        m_sc = self.m_sc = self.scenario.m_sc
+        # per corner: what the network delivers, and its frames joined
+        self.samples = self.per_corner(SensorSample, Identity.RX)
+        self.assemblers = [SampleAssembler(SensorSample, layout=c.sample_frames(SensorSample),
+                                           max_pending=m_sc + 4) for c in self.codecs]
         self.sync_at: dict[int, float] = {}  # tick -> arrival time of SYNC(tick) [s]
         self.ran_sync_at: float | None = None  # arrival of the SYNC of the last tick run [s]
         self.next_tick = 0
@@ -62,7 +61,7 @@ class ControllerNode(Node):
         self.skipped = 0  # realtime: ticks whose SYNC never arrived
 
     def reads(self) -> tuple[str, ...]:
-        return (*self.codec.messages(SensorSample, Identity.RX), *self.listens)
+        return (*self.corner_messages(SensorSample, Identity.RX), *self.listens)
 
     def on_record(self, record: Record, result: DecodeResult, msg: can.Message) -> None:
         if result.identity is Identity.TX:  # only what the network delivered
@@ -73,8 +72,8 @@ class ControllerNode(Node):
                 # the first SYNC heard: 0 at a start, later when restarted mid-run (it
                 # rejoins with empty buffers while the actuator is fail-safe)
                 self.joined_at = self.next_tick = record.tick
-        elif (sample := self.assembler.add_result(result)) is not None:
-            self.stage.offer(sample.stamp, sample.values)
+        elif (sample := self.assemblers[c := self.rx_corner].add_result(result)) is not None:
+            self.stage.buffers[c].offer(sample.stamp, sample.values)
 
     def poll(self) -> bool:
         if (self.clock.realtime and self.next_tick not in self.sync_at
@@ -92,14 +91,16 @@ class ControllerNode(Node):
         if self.done or not self.clock.ready(barrier=self.barrier >= k, at=due):
             return False
         self.ran_sync_at = self.sync_at.pop(k, self.ran_sync_at)
-        step = self.stage.step(k)
-        self.missed(k, self.stage.system.m_sc, step.fresh[0], *self.samples)
+        step = self.stage.step(k)  # arrays (C,): one per corner (the quarter car: C = 1)
+        for c, names in enumerate(self.samples):
+            self.missed(k, self.m_sc, step.fresh[c], *names)
         # rejoined mid-run: no command until a sample has arrived (buffer 1 starts empty)
-        self.informed |= bool(step.fresh[0]) or not self.joined_at
+        self.informed |= bool(step.fresh.all()) or not self.joined_at
         # not valid: buffer 1 held beyond the sensor-hold limit, or nothing known yet
-        valid = bool(step.valid[0]) and self.informed
-        self.silent += not valid
-        self.send([ActuatorCommand(k, float(step.u[0]), valid)])
+        for c in range(len(self.codecs)):
+            valid = bool(step.valid[c]) and self.informed
+            self.silent += not valid
+            self.send([ActuatorCommand(k, float(step.u[c]), valid)], corner=c)
         self.tick, self.next_tick = k, k + 1
         self.state = NodeState.RUNNING if valid else NodeState.DEGRADED
         self.reason = FailSafeReason.NONE if valid else FailSafeReason.SENSOR_HOLD
@@ -119,8 +120,8 @@ class ControllerNode(Node):
 
     def report(self) -> ControllerReport:
         return ControllerReport(
-            **self.common_report(), controller=self.stage.controller.law.name,
-            road_information=self.stage.road_information,
+            **self.common_report(), controller=self.stage.law_name,
+            road_information=self.scenario.road_information,
             buffer1=self.stage.counts(self.next_tick - (self.joined_at or 0)),
             joined_at_tick=self.joined_at,
             silent_ticks=self.silent, skipped_ticks=self.skipped)

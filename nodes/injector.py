@@ -7,7 +7,7 @@ lockstep one per channel and tick ends that phase (docs/nodes.md).  A frame whos
 sender can have made (outside the run, or beyond the plant's tick as :meth:`Hop.newest
 <netsusp_core.channels.Hop.newest>` bounds it; a frame the injector authenticated, by the
 run only) is never offered: it would move a phase ahead of the plant.  It is counted as
-``STAMP_OUT_OF_RUN`` among the report's rejections.
+``STAMP_OUT_OF_RUN`` among the report's rejections.  The full car: a hop per corner.
 
     netsusp-injector --scenario scenarios/table2_a.toml -c vcan0 [--gateway-channel vcan1]
 """
@@ -20,7 +20,8 @@ from typing import Any
 import can
 
 from netsusp_core.canbus.frames import flip_payload_bit
-from netsusp_core.channels import Hop, stream_rng
+from netsusp_core.channels import Hop, Hops, stream_rng
+from netsusp_core.prediction import corner_fates
 from netsusp_core.protocol import (
     ActuatorCommand,
     DecodeResult,
@@ -32,7 +33,6 @@ from netsusp_core.protocol import (
     SamplePart,
     SensorSample,
 )
-from netsusp_core.simulator import draw_realisation
 
 from .base import STAMP_OUT_OF_RUN, Node
 from .cli import node_main
@@ -47,12 +47,12 @@ BRIDGED = (("SYNC", "NODE_STATUS_PLANT", "NODE_STATUS_SENSOR"), ("NODE_STATUS_CO
 
 @dataclass(eq=False)
 class Channel:
-    """One direction of the network on the bus: its hop, the bus it delivers to."""
+    """One direction of the network on the bus: its hops (a corner's each), the bus it
+    delivers to."""
 
     which: FaultChannel
-    hop: Hop[can.Message]
+    hops: Hops[can.Message]
     out: can.BusABC
-    last: str  # the DBC message of a packet's last frame (its frames come in order)
     last_stats: float = -float("inf")
 
 
@@ -65,25 +65,29 @@ class InjectorNode(Node):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         sc, jitter = self.scenario, stream_rng(self.scenario.seed, "realtime_jitter")
-        fates = draw_realisation(sc.loop_spec(), [sc.seed])  # the offline engine's, one seed
+        fates = corner_fates(sc)  # the offline engine's, one seed: per corner (sc, ca)
         outs = (self.more_buses[0] if self.more_buses else self.bus, self.bus)  # gateway: 2
-        self.route: dict[str, Channel] = {}  # TX message -> its channel
-        for (which, kind, key), out in zip(CHANNELS, outs, strict=True):
-            names, hop = self.codec.messages(kind), Hop[can.Message](
-                getattr(fates, key), getattr(sc, key).realtime_jitter_ms / 1e3, jitter)
-            self.route |= dict.fromkeys(names, Channel(which, hop, out, names[-1]))
-        self.channels = tuple(dict.fromkeys(self.route.values()))
+        # TX message -> its channel, its corner's hop, the message of the packet's last frame
+        self.route: dict[str, tuple[Channel, Hop[can.Message], str]] = {}
+        for i, ((which, kind, key), out) in enumerate(zip(CHANNELS, outs, strict=True)):
+            hops = [Hop[can.Message](f[i], getattr(sc, key).realtime_jitter_ms / 1e3, jitter)
+                    for f in fates]
+            ch = Channel(which, Hops(hops), out)
+            for hop, names in zip(hops, self.per_corner(kind), strict=True):
+                self.route |= dict.fromkeys(names, (ch, hop, names[-1]))
+        self.channels = tuple(dict.fromkeys(ch for ch, _, _ in self.route.values()))
         self.state = NodeState.RUNNING
         self.last_packet_at = -float("inf")  # when the last packet frame came [s]
 
     def reads(self) -> tuple[str, ...]:
-        return (*(m for _, kind, _ in CHANNELS for m in self.codec.messages(kind)), *self.listens)
+        return (*(m for _, kind, _ in CHANNELS for m in self.corner_messages(kind)), *self.listens)
 
     def on_record(self, record: Record, result: DecodeResult, msg: can.Message) -> None:
-        ch = self.route.get(result.message or "")
-        if ch is None or not isinstance(record, SamplePart | ActuatorCommand):
+        routed = self.route.get(result.message or "")
+        if routed is None or not isinstance(record, SamplePart | ActuatorCommand):
             return
-        stamp, hop, frame = record.stamp, ch.hop, self.codec.forward(msg)
+        _, hop, last = routed
+        stamp, frame = record.stamp, self.codecs[self.rx_corner].forward(msg)
         sync, at = self.last_sync  # read unverified: it bounds only unverified frames
         if frame is None or not hop.admits(stamp, bool(result.authenticated), sync,
                                            self.clock.periods_since(at), self.n_ticks - 1):
@@ -94,18 +98,17 @@ class InjectorNode(Node):
         hop.offer(stamp, frame, lambda s, tau: self.clock.release_at(s, tau, m, jitter, arrived),
                   flip_payload_bit)
         self.last_packet_at = self.clock.now()
-        if result.message == ch.last:
+        if result.message == last:
             hop.done = max(hop.done, stamp)
-            self.tick = max(self.tick, self.channels[-1].hop.done)
+            self.tick = max(self.tick, self.channels[-1].hops.done)
 
     def poll(self) -> bool:
         ran = False
         for ch in self.channels:
-            hop = ch.hop
-            if not self.clock.ready(barrier=hop.done > hop.flushed, at=hop.next_due()):
+            hops = ch.hops
+            if not self.clock.ready(barrier=hops.done > hops.flushed, at=hops.next_due()):
                 continue
-            hop.flushed = min(hop.flushed + 1, hop.done)  # lockstep: one phase at a time
-            frames = hop.due(self.clock.horizon(hop.flushed))
+            frames = hops.flush(self.clock.horizon)  # lockstep: one phase at a time
             self.send(frames, ch.out)
             ran |= bool(frames)
             if self.clock.status_due(ch.last_stats, self.cycle_s("FAULT_STATS"), barrier=True):
@@ -114,8 +117,8 @@ class InjectorNode(Node):
         return ran
 
     def _broadcast(self, ch: Channel) -> None:
-        ch.last_stats, c = self.clock.now(), ch.hop.counts
-        done = ch.hop.flushed if not self.clock.realtime else ch.hop.done  # lockstep: barrier
+        ch.last_stats, c = self.clock.now(), ch.hops.counts
+        done = ch.hops.flushed if not self.clock.realtime else ch.hops.done  # lockstep: barrier
         self.broadcast(FaultStats(ch.which, c["dropped"], c["delayed"], c["corrupted"],
                                   c["duplicated"], max(done, 0)))
 
@@ -125,18 +128,18 @@ class InjectorNode(Node):
         security: the injector holds no plant key, and no unverified frame moves its
         state); realtime, when the last frames were lost: one channel through and 1 s
         without a packet frame."""
-        through = [ch.hop.through(self.n_ticks - 1, self.clock.realtime) for ch in self.channels]
+        through = [ch.hops.through(self.n_ticks - 1, self.clock.realtime) for ch in self.channels]
         return (self.plant_finished or all(through) or (
             self.clock.realtime and any(through) and self.clock.now() - self.last_packet_at > 1.0))
 
     def finish(self) -> None:
         for ch in self.channels:  # frames delayed past the end: deliver them (late)
-            self.send(ch.hop.due(float("inf")), ch.out)
+            self.send(ch.hops.due(float("inf")), ch.out)
             self._broadcast(ch)
 
     def report(self) -> InjectorReport:
         return InjectorReport(**self.common_report(), channels={
-            ch.which.name.lower(): ch.hop.tally() for ch in self.channels})
+            ch.which.name.lower(): ch.hops.tally() for ch in self.channels})
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,21 +3,20 @@
 Tick k: SYNC(k), PLANT_TRUTH(k) (x(k), v(k): what a HIL rig hands the sensor), then
 :class:`~netsusp_core.loop.PlantStage` releases buffer 2 (stamp k - m_ca, or the held force),
 outputs y_c(k), integrates to x(k+1).  Lockstep: on FAULT_STATS(controller->actuator) of
-tick k; realtime: at the schedule's t0 + k T, with whatever has arrived.
+tick k; realtime: at the schedule's t0 + k T, with whatever has arrived.  The full car: one
+plant integrating the coupled body, each corner's truth and commands in its own frames.
 
     netsusp-plant --scenario scenarios/table2_a.toml -i socketcan -c vcan0 --run-dir out/
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import can
 
 from netsusp_core.errors import EncodeError, NetsuspError
 from netsusp_core.failsafe import ActuatorMode
-from netsusp_core.loop import LoopRoad, PlantStage
 from netsusp_core.protocol import (
     ActuatorCommand,
     DecodeResult,
@@ -31,7 +30,7 @@ from netsusp_core.protocol import (
     Record,
     SyncRecord,
 )
-from netsusp_core.simulator import road_phases
+from netsusp_core.vehicle_stages import corner_figures, node_plant
 
 from .base import Node
 from .cli import node_main
@@ -48,28 +47,29 @@ _STATUS_OF = {ActuatorMode.NORMAL: (NodeState.RUNNING, FailSafeReason.NONE),
 class PlantNode(Node):
     barrier_channel = FaultChannel.CONTROLLER_TO_ACTUATOR
     node_id = NodeId.PLANT
-    listens = ("ACTUATOR_CMD_RX", "FAULT_STATS", "NODE_STATUS_SENSOR",
-               "NODE_STATUS_CONTROLLER", "NODE_STATUS_INJECTOR")
+    listens = ("FAULT_STATS", "NODE_STATUS_SENSOR", "NODE_STATUS_CONTROLLER",
+               "NODE_STATUS_INJECTOR")
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.system = system = self.scenario.system()
-        road = LoopRoad(system, road_phases(system.exo, [self.scenario.seed]), ticks=self.n_ticks)
-        self.stage = PlantStage(system, road, failsafe=self.scenario.failsafe,  # its trace:
-                                ticks=self.n_ticks, rating=self.scenario.actuator)  # the CSV
+        self.stage = node_plant(self.scenario)  # the quarter car's or the full car's; its
+        self.m_ca = self.scenario.m_ca  # trace: the CSV
+        self.commands = self.per_corner(ActuatorCommand, Identity.RX)  # what is delivered
         self.peers: set[NodeId] = set()
         self.published = -1  # last tick whose SYNC/PLANT_TRUTH went out
         self.applied = 0  # ticks applied
         self.t0: float | None = None  # when tick 0 starts [s]
         self.tick_loop_s = 0.0
-        # PLANT_TRUTH(k) -> command k, for answers up to 2 s (or 2 m_ca + 2 ticks) late
-        window = max(2 * system.m_ca + 2, math.ceil(2.0 / self.schedule.period_s))
-        self.latency = Latency(self.clock, window)
+        self.latency = Latency.of_loop(self.clock, self.m_ca, self.schedule.period_s)
+
+    def reads(self) -> tuple[str, ...]:
+        return (*self.corner_messages(ActuatorCommand, Identity.RX), *self.listens)
 
     def on_record(self, record: Record, result: DecodeResult, msg: can.Message) -> None:
         if isinstance(record, ActuatorCommand) and result.identity is Identity.RX:
-            self.latency.answered(record.stamp, self.clock.arrival(msg.timestamp))
-            self.stage.offer(record.stamp, record.force, record.valid)  # the COMMAND_VALID gate
+            if self.rx_corner == 0:  # the full car: corner FL's latency stands for the four
+                self.latency.answered(record.stamp, self.clock.arrival(msg.timestamp))
+            self.stage.buffers[self.rx_corner].offer(record.stamp, record.force, record.valid)
         elif isinstance(record, NodeStatus):
             self.peers.add(record.node)
 
@@ -84,11 +84,12 @@ class PlantNode(Node):
             self._publish(k)
             ran = True
         if self.published == k and self.clock.ready(barrier=self.barrier >= k):
-            step = self.stage.step(k)
-            self.missed(k, self.system.m_ca, bool(step.fresh[0]), "ACTUATOR_CMD_RX")
-            if step.actuation.implausible[0]:  # beyond the rating: held, and an event
-                self.security_event("IMPLAUSIBLE", self.frame_label("ACTUATOR_CMD_RX"),
-                                    f"the command of tick {k} is beyond {self.scenario.actuator}")
+            step = self.stage.step(k)  # arrays (C,), one per corner (the quarter car: C = 1)
+            for c, names in enumerate(self.commands):
+                self.missed(k, self.m_ca, bool(step.fresh[c]), *names)
+                if step.actuation.implausible[c]:  # beyond the rating: held, and an event
+                    self.security_event("IMPLAUSIBLE", self.frame_label(names[0]), f"the "
+                                        f"command of tick {k} is beyond {self.scenario.actuator}")
             self.state, self.reason = _STATUS_OF[ActuatorMode(int(step.mode[0]))]
             self.tick = self.applied = k + 1
             ran = True
@@ -99,11 +100,12 @@ class PlantNode(Node):
 
     def _publish(self, k: int) -> None:
         """SYNC(k) and PLANT_TRUTH(k): x(k) [m, m, m/s, m/s] and v(k) [m/s]."""
-        truth = self.stage.sample(k)[:, 0]
+        truth = self.stage.sample(k)  # (5, C): a column per corner
         self.latency.sent(k)
         try:
-            self.send([SyncRecord(k, self.schedule.period_us),
-                       PlantTruth(k, tuple(truth[:4]), truth[4])])
+            self.send([SyncRecord(k, self.schedule.period_us)])
+            for c in range(truth.shape[1]):
+                self.send([PlantTruth(k, tuple(truth[:4, c]), truth[4, c])], corner=c)
         except EncodeError as exc:
             raise NetsuspError(f"tick {k}: the plant state leaves the DBC's range ({exc}): "
                                "the loop has diverged") from exc
@@ -132,6 +134,7 @@ class PlantNode(Node):
             **self.common_report(), metrics=self.stage.metrics(n), buffer2=self.stage.counts(n),
             truth_to_command_ms=self.latency.summary(),
             truth_to_command_histogram=self.latency.histogram(), tick_loop_s=self.tick_loop_s,
+            corners=corner_figures(self.stage, n),
             failsafe_episodes=0 if dog is None else int(dog.episodes[0]),
             failsafe_ticks=0 if dog is None else int(dog.fail_safe_ticks[0]),
             invalid_commands=self.stage.not_valid,

@@ -115,6 +115,9 @@ class PlantReport(NodeReport):
     invalid_commands: int = 0
     #: Commands beyond the actuator's rating (the scenario's ``[actuator]``): not applied.
     implausible_commands: int = 0
+    #: The full car: per corner (FL ..) its figures (RunMetrics' fields; PDS the plant's
+    #: share, 0); empty for the quarter car.
+    corners: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -4,6 +4,8 @@ The sensor ECU samples what the plant's I/O hands it and sends it stamped with i
 sample index k (the paper's capsule time stamp).  A sample is sent only when all
 three PLANT_TRUTH frames of tick k passed their E2E check.  The packet's last frame
 ends the sensor's phase of tick k (in lockstep, the injector's cue: docs/nodes.md).
+The full car: the four corners' sensors, each corner's samples in its own frames
+(PLANT_TRUTH_FL in, SENSOR_SAMPLE_FL_TX out ...; docs/nodes.md, *The full car*).
 
     netsusp-sensor --scenario scenarios/table2_a.toml -i socketcan -c vcan0
 """
@@ -36,21 +38,29 @@ class SensorNode(Node):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.assembler = SampleAssembler(PlantTruth, layout=self.codec.sample_frames(PlantTruth))
-        self.last_stamp = -1
+        self.assemblers = [SampleAssembler(PlantTruth, layout=c.sample_frames(PlantTruth))
+                           for c in self.codecs]  # per corner
+        self.last = [-1] * len(self.codecs)  # per corner: the last stamp sent
         self.sent = 0
 
+    @property
+    def last_stamp(self) -> int:
+        """The last tick whose samples every corner has sent."""
+        return min(self.last)
+
     def reads(self) -> tuple[str, ...]:
-        return (*self.codec.messages(PlantTruth), *self.listens)
+        return (*self.corner_messages(PlantTruth), *self.listens)
 
     def on_record(self, record: Record, result: DecodeResult, msg: can.Message) -> None:
         if isinstance(record, NodeStatus):  # the plant's (base.Node notes when it is done)
             return
-        sample = self.assembler.add_result(result)
-        if sample is None or sample.stamp <= self.last_stamp:
+        c = self.rx_corner
+        sample = self.assemblers[c].add_result(result)
+        if sample is None or sample.stamp <= self.last[c]:
             return
-        self.send([SensorSample(sample.stamp, sample.x, sample.road_velocity)])
-        self.last_stamp = self.tick = sample.stamp
+        self.send([SensorSample(sample.stamp, sample.x, sample.road_velocity)], corner=c)
+        self.last[c] = sample.stamp
+        self.tick = max(self.tick, self.last_stamp)
         self.sent += 1
         self.state = NodeState.RUNNING
 

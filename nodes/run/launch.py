@@ -42,6 +42,7 @@ import can.cli
 from netsusp_core.errors import BusError, NetsuspError
 from netsusp_core.files import write_json
 from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
+from netsusp_core.vehicle_stages import vehicle_model
 
 from .. import host
 from ..cli import (
@@ -276,7 +277,9 @@ def run(args: argparse.Namespace) -> int:
     started = time.time()
     scenario = load_scenario(args.scenario)  # refused here, before any process starts
     check_security(scenario, args.keys, args.insecure, keys_needed=args.nodes_only)
-    if not args.nodes_only:
+    if not args.nodes_only and scenario.vehicle is not None:
+        vehicle_model(scenario)  # the car's designs that cannot be computed: refused here
+    elif not args.nodes_only:
         scenario.design()  # a design that cannot be computed is refused here too
     run_dir = _run_dir(args, scenario)
     tier, why = choose(args.transport, bus_config(args))
@@ -444,6 +447,8 @@ def _finish(scenario: Scenario, run_dir: Path, key: str, started: float,
     report`` reads it there)."""
     from . import report  # matplotlib and the simulator: only where the report is made
 
+    if scenario.vehicle is not None:
+        return _finish_vehicle(scenario, run_dir, started, launched, status, source)
     t0 = time.monotonic()
     print(f"netsusp: offline prediction and plots on the host"
           f"{phases.about('prediction_s')}", flush=True)
@@ -485,6 +490,40 @@ def _finish(scenario: Scenario, run_dir: Path, key: str, started: float,
               f"saw an attack ({events}); exit {EXIT_ATTACK}", file=sys.stderr)
         return EXIT_ATTACK
     return EXIT_LATE if result.verdict is not None and not result.verdict.kept_time else 0
+
+
+def _finish_vehicle(scenario: Scenario, run_dir: Path, started: float, launched: float | None,
+                    status: int, source: Path | None) -> int:
+    """:func:`_finish` for the full car: its four corners beside the offline prediction
+    (:mod:`.vehicle_report`)."""
+    from . import report, vehicle_report
+
+    t0 = time.monotonic()
+    print("netsusp: offline prediction of the full car on the host", flush=True)
+    try:
+        if source is not None:
+            report.save_scenario(run_dir, source)
+        result = vehicle_report.collect(scenario, run_dir)
+        vehicle_report.write(run_dir, result)
+    except (OSError, NetsuspError, KeyError, ValueError) as exc:  # a node's report is bad
+        print(f"netsusp-run: error: the run's reports in {run_dir}: {exc}", file=sys.stderr)
+        return 1
+    sys.stdout.write(vehicle_report.table(result))
+    if result.interrupted:
+        print(f"netsusp: partial run: {result.ticks_done} of {scenario.n_ticks} ticks; exit "
+              f"{status or 1}")
+        return status or 1
+    timing = _timing(run_dir, started, time.monotonic() - t0, launched)
+    if timing:
+        print("timing: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in
+                                     timing.items()))
+    print(f"wrote {run_dir}/: report.html bus.log metrics.json timeseries.csv and node logs")
+    if result.max_relative_difference > LOCKSTEP_TOLERANCE:
+        print(f"netsusp: the lockstep run differs from its offline prediction by "
+              f"{result.max_relative_difference:.3g} (relative; at most "
+              f"{LOCKSTEP_TOLERANCE:g} allowed) (exit {EXIT_DIFFERS})", file=sys.stderr)
+        return EXIT_DIFFERS
+    return 0
 
 
 def _timing(run_dir: Path, started: float, finish_s: float,

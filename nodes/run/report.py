@@ -35,7 +35,7 @@ from netsusp_core.simulator import BatchResult
 from ..reports import ControllerReport, InjectorReport, NodeReport, PlantReport, SensorReport
 from ..watch import buslog, replay
 from . import report_html
-from .result import SCHEMA_VERSION, SHADING, Check, RunResult, Verdict
+from .result import SCHEMA_VERSION, SHADING, Check, RunResult, Verdict, comparison_lines
 
 __all__ = ["collect", "write", "table", "SCENARIO_FILE", "save_scenario", "intervals",
            "REFERENCE_BITRATES", "regenerate"]
@@ -292,10 +292,7 @@ def table(result: RunResult) -> str:
     for label, m in (("bus run", result.bus), ("offline", result.offline)):
         lines.append(f"{label:16s} {m.pds:6.0f} {m.sma:10.5f} {m.sd:10.6f} {m.td:10.6f} "
                      f"{m.u_rms:9.3f} {m.j:12.6g}")
-    lines.append(f"{'max rel. diff':16s} {result.max_relative_difference:.2e}   (PDS counted by"
-                 " the receiving nodes' buffers)")
-    lines.append("frames per tick: " + ", ".join(f"{ch} {n:.2f}" for ch, n in
-                                                 result.frames_per_tick.items()))
+    lines += comparison_lines(result.max_relative_difference, result.frames_per_tick)
     if result.bus_log_missing:
         lines.append(f"bus.log misses {sum(result.bus_log_missing.values())} frames that were on "
                      "the bus (the recorder fell behind): " + ", ".join(

@@ -23,7 +23,8 @@ from netsusp_core.simulator import BatchResult
 from ..reports import ControllerReport, InjectorReport, PlantReport, SensorReport
 from ..watch import replay
 
-__all__ = ["SCHEMA_VERSION", "Check", "Verdict", "RunResult", "reduction", "SHADING"]
+__all__ = ["SCHEMA_VERSION", "Check", "Verdict", "RunResult", "reduction", "SHADING",
+           "comparison_lines"]
 
 #: Version of the ``metrics.json`` layout (keys added since -- passive, channels,
 #: bus_load, ... -- leave it at 2: a reader of 2 finds everything it knew).
@@ -176,3 +177,13 @@ SHADING = {
     "deadline miss plant": ("tab:red", (0.05, 0.10)),
     "deadline miss controller": ("tab:blue", (0.05, 0.10)),
 }
+
+
+def comparison_lines(max_relative_difference: float, frames_per_tick: dict[str, float]
+                     ) -> list[str]:
+    """The last lines of a run's table (the quarter car's and the full car's): its largest
+    relative difference from the offline prediction, the frames per tick on each bus."""
+    return [f"{'max rel. diff':16s} {max_relative_difference:.2e}   (PDS counted by the "
+            "receiving nodes' buffers)",
+            "frames per tick: " + ", ".join(f"{ch} {n:.2f}" for ch, n in
+                                            frames_per_tick.items())]

@@ -29,7 +29,6 @@ import can
 from netsusp_core.errors import BusError
 from netsusp_core.metrics import RunningRms
 from netsusp_core.protocol import (
-    Codec,
     FaultStats,
     NodeId,
     NodeState,
@@ -39,7 +38,7 @@ from netsusp_core.protocol import (
 )
 from netsusp_core.scenario import Scenario
 
-from ..base import HEARTBEAT_TIMEOUT_S
+from ..base import HEARTBEAT_TIMEOUT_S, scenario_codecs
 from ..host import PARENT_ENV, socketcan_state
 from ..keyfile import KeyRing, Security, read_key_file
 from ..receive import recv_frame
@@ -128,7 +127,8 @@ class Progress(can.Listener):
         if keys:
             trip, all_keys, _ = read_key_file(keys)
             security = Security(KeyRing(trip, all_keys), "plant")  # it sends nothing
-        self.codec, self.n = Codec(scenario.dbc_path, security), scenario.n_ticks
+        # the full car: corner FL's frames stand for the car's progress
+        self.codec, self.n = scenario_codecs(scenario, security)[0], scenario.n_ticks
         self.tick = 0
         self.faults: dict[int, FaultStats] = {}
         self.rms = RunningRms("sd", "td")

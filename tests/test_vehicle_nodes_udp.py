@@ -1,0 +1,43 @@
+"""The full car as a live run of the four node processes on the udp tier (python-can's
+udp_multicast in a private network namespace), through the launcher as ``make run`` starts
+it: its lockstep run equals the offline prediction (CAN bus model, 50 % background load,
+SecOC with the run's fresh keys), and every corner's frames are on the bus under its own IDs.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+from netsusp_core.canbus.vehicle_bus import CORNER_ROLES, corner_message, priority_ids
+from netsusp_core.vehicle import CORNERS
+from netsusp_nodes.watch import buslog
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "tests" / "data" / "scenarios_valid" / "full_vehicle_short.toml"
+
+
+def test_the_full_car_lockstep_on_the_udp_tier_equals_its_offline_prediction(
+        tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, "-m", "netsusp_nodes.run.launch", "--scenario",
+                        str(SCENARIO), "--transport", "udp", "--results", str(tmp_path),
+                        "--run-id", "run"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr + p.stdout[-2000:]
+    run = tmp_path / "run"
+    metrics = json.loads((run / "metrics.json").read_text())
+    diffs = metrics["relative_difference"]
+    assert len(diffs) == 4 * 5 + 1 and max(diffs.values()) <= 1e-9  # every corner's figures
+    # PDS counted by the eight receiving buffers = the bus model's: FL's two late commands
+    assert metrics["pds"] == {"bus": 2.0, "offline": 2.0}
+    assert metrics["injector"]["channels"]["controller_to_actuator"]["late"] == 2
+    # each corner's own traffic, under the IDs of the scenario's priority assignment
+    ids = priority_ids("reversed")
+    counts = Counter(f.arbitration_id for f in buslog.read(run / "bus.log"))
+    for corner in CORNERS:
+        for role in CORNER_ROLES:
+            assert counts[ids[corner_message(role, corner)]] == 300, (corner, role)
+    assert counts[ids["SYNC"]] == 300

@@ -205,8 +205,8 @@ class Scenario:
     actuator: ActuatorRating | None = ActuatorRating()
     #: ``[network] model = "can"``: the bus the packets cross; None: the random channels.
     network: BusSettings | None = None
-    #: ``[vehicle]``: the full car's four corners on one bus (docs/vehicle.md, *Running the
-    #: full car*); None: the quarter car.
+    #: ``[vehicle]``: the full car's four corners on one bus (docs/vehicle.md s. 8); None:
+    #: the quarter car.
     vehicle: VehicleSettings | None = None
     #: :meth:`system` and :meth:`design`, once computed (not copied by ``replace``).
     _cache: dict[str, object] = field(default_factory=dict, init=False, repr=False,

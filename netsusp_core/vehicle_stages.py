@@ -11,8 +11,8 @@ arrays the quarter car's nodes already handle (:class:`~netsusp_core.loop.PlantS
 :class:`~netsusp_core.loop.ControllerStep`, ``(n, C)`` with C = 4 corners where the quarter
 car has C = S = 1), around :class:`~netsusp_core.vehicle_loop.VehiclePlantStage` and the
 controllers of :mod:`netsusp_core.vehicle_loop`: the same stages the offline engine composes
-(:func:`~netsusp_core.vehicle_loop.simulate_vehicle`).  docs/vehicle.md, *Running the full
-car*; docs/nodes.md, *The full car*.
+(:func:`~netsusp_core.vehicle_loop.simulate_vehicle`).  docs/vehicle.md s. 8; docs/nodes.md,
+*The full car*.
 """
 
 from __future__ import annotations

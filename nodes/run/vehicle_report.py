@@ -7,7 +7,7 @@ counted by the receiving nodes' buffers (the controller's four buffers 1, the pl
 buffers 2) and by the offline engine from the fates: two independent counts.  Written:
 ``metrics.json``, ``report.html`` (a table per corner) and the text table the launcher
 prints.  The quarter car's replay of bus.log, its plots and its realtime verdict are
-:mod:`.report`'s and are not made for the full car (docs/vehicle.md, *Running the full car*).
+:mod:`.report`'s and are not made for the full car (docs/vehicle.md s. 8).
 """
 
 from __future__ import annotations

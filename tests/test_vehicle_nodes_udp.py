@@ -14,6 +14,7 @@ from pathlib import Path
 
 from netsusp_core.canbus.vehicle_bus import CORNER_ROLES, corner_message, priority_ids
 from netsusp_core.vehicle import CORNERS
+from netsusp_nodes.run import report
 from netsusp_nodes.watch import buslog
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -41,3 +42,7 @@ def test_the_full_car_lockstep_on_the_udp_tier_equals_its_offline_prediction(
         for role in CORNER_ROLES:
             assert counts[ids[corner_message(role, corner)]] == 300, (corner, role)
     assert counts[ids["SYNC"]] == 300
+    # netsusp report RUN_DIR makes the same report again from the folder's files alone
+    (run / "metrics.json").unlink()
+    assert report.regenerate(run) == run / "report.html"
+    assert json.loads((run / "metrics.json").read_text())["bus"] == metrics["bus"]

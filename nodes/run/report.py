@@ -157,6 +157,11 @@ def regenerate(run_dir: Path, scenario_path: Path | None = None) -> Path:
         raise ParameterError(f"--scenario {path}: no such file (runs before report.html "
                              "existed have no scenario.toml: give the scenario file)")
     scenario = load_scenario(path)
+    if scenario.vehicle is not None:  # the full car: its four corners' report
+        from . import vehicle_report
+
+        vehicle_report.write(run_dir, vehicle_report.collect(scenario, run_dir))
+        return run_dir / "report.html"
     result, prediction = collect(scenario, run_dir)
     write(run_dir, result, prediction, scenario)
     return run_dir / "report.html"

@@ -12,10 +12,15 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import pytest
+
 from netsusp_core.canbus.vehicle_bus import CORNER_ROLES, corner_message, priority_ids
+from netsusp_core.errors import NetsuspError
+from netsusp_core.scenario import load_scenario
 from netsusp_core.vehicle import CORNERS
 from netsusp_nodes.run import report
 from netsusp_nodes.watch import buslog
+from netsusp_nodes.watch.telemetry import TelemetryState
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "tests" / "data" / "scenarios_valid" / "full_vehicle_short.toml"
@@ -46,3 +51,10 @@ def test_the_full_car_lockstep_on_the_udp_tier_equals_its_offline_prediction(
     (run / "metrics.json").unlink()
     assert report.regenerate(run) == run / "report.html"
     assert json.loads((run / "metrics.json").read_text())["bus"] == metrics["bus"]
+
+
+def test_the_telemetry_refuses_the_full_car_in_one_line() -> None:
+    """Its replay is the quarter car's stages: a full-car run is refused, not shown wrong."""
+    with pytest.raises(NetsuspError, match=r"^scenario full_vehicle_short: \[vehicle\]: the "
+                       r"telemetry and the monitor know the quarter car's frames only"):
+        TelemetryState(load_scenario(SCENARIO))

@@ -505,12 +505,13 @@ def _direct(args: argparse.Namespace) -> tuple[can.BusABC, Callable[[], Any], st
 
     from ..cli import open_bus
     from .follow import FollowLogBus
-    from .telemetry import TelemetryState
+    from .telemetry import TelemetryState, check_quarter_car
 
     if not args.scenario:
         raise NetsuspError("--follow and the bus options need --scenario (the run's scenario "
                            "TOML: the aggregator decodes with its DBC and replays its buffers)")
     scenario = load_scenario(args.scenario)
+    check_quarter_car(scenario)
     keys = args.keys
     if args.follow:
         ended = Path(args.follow).parent / "launch.json"  # the launcher's last file

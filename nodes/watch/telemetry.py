@@ -65,7 +65,7 @@ from .buslog import run_codec
 from .mqtt import TOPIC_ROOT, parse_broker
 from .replay import CHANNELS, LIVE_LAG_TICKS, Packet, Replay, TickRecord
 
-__all__ = ["Publication", "TelemetryState", "MqttPublisher", "parse_broker",
+__all__ = ["Publication", "TelemetryState", "check_quarter_car", "MqttPublisher", "parse_broker",
            "TOPIC_ROOT", "main"]
 
 log = logging.getLogger("netsusp.telemetry")
@@ -81,6 +81,15 @@ SILENT_AFTER_S = HEARTBEAT_TIMEOUT_S
 LATENCY_WINDOW = 4096
 #: Stamps remembered to count distinct packets (duplicates, delays) [ticks].
 STAMP_MEMORY = 1024
+
+
+def check_quarter_car(scenario: Scenario) -> None:
+    """NetsuspError for a full-car scenario: the replay behind the telemetry is the quarter
+    car's stages, fed from the quarter car's frames."""
+    if scenario.vehicle is not None:
+        raise NetsuspError(f"scenario {scenario.name}: [vehicle]: the telemetry and the "
+                           "monitor know the quarter car's frames only, not the full car's "
+                           "(docs/vehicle.md s. 8): see the run's report.html")
 
 
 class Publication(NamedTuple):
@@ -146,6 +155,7 @@ class TelemetryState:
 
     def __init__(self, scenario: Scenario, *, keys: str | None = None, passive: bool = True,
                  metrics_interval_s: float = 0.1, status_interval_s: float = 1.0) -> None:
+        check_quarter_car(scenario)
         self.scenario, self.n_ticks = scenario, scenario.n_ticks
         self.codec = run_codec(scenario, keys)
         self.replay = Replay(scenario, self.codec, lag=LIVE_LAG_TICKS)
@@ -598,6 +608,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         parse_broker(args.mqtt)
         scenario = load_scenario(args.scenario)
+        check_quarter_car(scenario)
     except NetsuspError as exc:
         print(f"netsusp-telemetry: error: {exc}", file=sys.stderr)
         return 2

@@ -170,6 +170,9 @@ def offline_prediction(
     BatchResult
         One seed (S = 1).
     """
+    if scenario.vehicle is not None:
+        raise ParameterError(f"scenario {scenario.name}: [vehicle]: the full car's prediction "
+                             "is vehicle_prediction")
     spec = scenario.loop_spec()
     law = scenario.design(spec.system).law
     return simulate(spec, law, [scenario.seed], wire=dbc_wire(scenario.dbc_path),

@@ -73,6 +73,10 @@ def build_setup(args: argparse.Namespace) -> Setup:
                            "the other")
     if args.scenario:
         sc = load_scenario(args.scenario)
+        if sc.vehicle is not None:  # these commands run the quarter car's engine
+            raise NetsuspError(f"--scenario {args.scenario}: [vehicle]: the full car runs with "
+                               "make run (docs/vehicle.md s. 8) or scripts/vehicle_table.py, "
+                               "not this command (the quarter car's engine)")
         if args.controller:
             sc = sc.with_controller(args.controller)
         seed = sc.seed if getattr(args, "seed", None) is None else args.seed

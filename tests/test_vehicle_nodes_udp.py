@@ -14,12 +14,19 @@ from pathlib import Path
 
 import pytest
 
-from netsusp_core.canbus.vehicle_bus import CORNER_ROLES, corner_message, priority_ids
+from netsusp_core.canbus.vehicle_bus import (
+    CORNER_ROLES,
+    corner_message,
+    priority_ids,
+    vehicle_spec,
+)
 from netsusp_core.errors import NetsuspError
 from netsusp_core.scenario import load_scenario
 from netsusp_core.vehicle import CORNERS
 from netsusp_nodes.run import report
 from netsusp_nodes.watch import buslog
+from netsusp_nodes.watch.corners import CornerTelemetry
+from netsusp_nodes.watch.monitor import Dashboard, render_text
 from netsusp_nodes.watch.telemetry import TelemetryState
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -47,14 +54,36 @@ def test_the_full_car_lockstep_on_the_udp_tier_equals_its_offline_prediction(
         for role in CORNER_ROLES:
             assert counts[ids[corner_message(role, corner)]] == 300, (corner, role)
     assert counts[ids["SYNC"]] == 300
+    # the telemetry's aggregator and the monitor: the four corners from bus.log alone; the
+    # RMS of PLANT_TRUTH's x1 (the DBC's rounding of it) is the plant's SD (y_c's row x1) to
+    # the rounding
+    state = CornerTelemetry(load_scenario(SCENARIO), keys=str(run / "run.keys.json"))
+    dash = Dashboard("run")
+    for frame in buslog.read(run / "bus.log"):
+        for pub in state.on_frame(frame):
+            dash.apply(pub.topic, pub.payload)
+    for pub in state.finish():
+        dash.apply(pub.topic, pub.payload)
+    assert dash.view.corners is not None
+    resolution = vehicle_spec("reversed").message("PLANT_TRUTH_FL").signal("X1_SUSP_DEFL").scale
+    shown = dash.view.corners["corners"]
+    for corner in CORNERS:
+        c = shown[corner]
+        assert (c["tick"], c["samples_sent"], c["samples_delivered"], c["commands_sent"],
+                c["commands_delivered"]) == (299, 300, 300, 300, 300)
+        # |RMS(a) - RMS(b)| <= RMS(a - b) <= half the signal's resolution
+        assert abs(c["rms"]["sd_m"] - metrics["bus"][corner]["sd"]) <= resolution / 2
+    text = render_text(dash, width=100)
+    assert all(f"{corner} " in text for corner in CORNERS) and "300/300" in text
     # netsusp report RUN_DIR makes the same report again from the folder's files alone
     (run / "metrics.json").unlink()
     assert report.regenerate(run) == run / "report.html"
     assert json.loads((run / "metrics.json").read_text())["bus"] == metrics["bus"]
 
 
-def test_the_telemetry_refuses_the_full_car_in_one_line() -> None:
-    """Its replay is the quarter car's stages: a full-car run is refused, not shown wrong."""
+def test_the_quarter_cars_telemetry_refuses_the_full_car_in_one_line() -> None:
+    """Its replay is the quarter car's stages: a full-car run is refused, not shown wrong
+    (the telemetry and the monitor take :class:`CornerTelemetry` for it)."""
     with pytest.raises(NetsuspError, match=r"^scenario full_vehicle_short: \[vehicle\]: the "
                        r"telemetry and the monitor know the quarter car's frames only"):
         TelemetryState(load_scenario(SCENARIO))

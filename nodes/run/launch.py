@@ -561,9 +561,6 @@ def _telemetry(args: argparse.Namespace) -> Iterator[None]:
     except NetsuspError:  # run() says why
         yield
         return
-    from ..watch.telemetry import check_quarter_car  # numpy: only with --mqtt
-
-    check_quarter_car(scenario)  # before the run folder exists
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "bus.log").unlink(missing_ok=True)  # an earlier run's, under the same name
     keys = None

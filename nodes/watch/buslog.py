@@ -35,7 +35,7 @@ from ..keyfile import KeyRing, Security, read_key_file
 from .follow import FollowLogBus
 
 __all__ = ["read", "LogDecoder", "frames_per_tick", "missing_frames", "BusLoad", "bus_load",
-           "run_codec"]
+           "run_codec", "run_security"]
 
 
 def run_codec(scenario: Scenario, keys: str | None) -> Codec:
@@ -43,10 +43,15 @@ def run_codec(scenario: Scenario, keys: str | None) -> Codec:
     key file it verifies every MAC as a receiver does, so that frames someone else sent
     (forged SYNCs ...) do not enter the figures.  No key file (None, "none") or classic
     frames: E2E checks only."""
+    return Codec(scenario.dbc_path, run_security(scenario, keys))
+
+
+def run_security(scenario: Scenario, keys: str | None) -> Security | None:
+    """A listener's keys from the run's key file (:func:`run_codec`); None: E2E only."""
     if not keys or keys == "none" or scenario.frame_format is not FrameFormat.FD:
-        return Codec(scenario.dbc_path)
+        return None
     trip, all_keys, _ = read_key_file(keys)
-    return Codec(scenario.dbc_path, Security(KeyRing(trip, all_keys), "plant"))
+    return Security(KeyRing(trip, all_keys), "plant")
 
 
 def read(path: str | Path) -> list[can.Message]:

@@ -114,6 +114,8 @@ class RunView:
     faults: dict[str, Any] | None = None
     telemetry: dict[str, Any] | None = None
     summary: dict[str, Any] | None = None
+    #: The full car: its ``corners`` payload (netsusp_nodes.watch.corners).
+    corners: dict[str, Any] | None = None
     #: Clock reading of the newest message (None: none yet).
     last_message: float | None = None
 
@@ -194,6 +196,8 @@ class Dashboard:
             v.status[str(payload.get("node") or name)] = payload
         elif topic_suffix == "faults":
             v.faults = payload
+        elif topic_suffix == "corners":
+            v.corners = payload
         elif topic_suffix == "telemetry":
             v.telemetry = payload
         elif topic_suffix == "summary":
@@ -210,9 +214,12 @@ class Dashboard:
     def render(self) -> RenderableType:
         """The dashboard, at most 24 lines of at most 80 columns."""
         v = self.view
-        parts: list[RenderableType] = [self._header(), self._tick_line(), Text("")]
-        parts.append(_side_by_side(self._rms_table(), Group(
-            self._loss_table(), Text(""), self._latency_line())))
+        if v.corners is not None:  # the full car: a row per corner instead of the ticks
+            parts: list[RenderableType] = [self._header(), self._corner_table()]
+        else:
+            parts = [self._header(), self._tick_line(), Text("")]
+            parts.append(_side_by_side(self._rms_table(), Group(
+                self._loss_table(), Text(""), self._latency_line())))
         parts.append(Text(""))
         parts.append(_side_by_side(self._node_table(), self._rejected_table()))
         parts.append(self._faults())
@@ -249,6 +256,23 @@ class Dashboard:
         if v.ticks_received == 0 and m is None:
             t = Text("tick -  (no tick or metrics yet)", style="dim")
         return t
+
+    def _corner_table(self) -> Table:
+        """The full car: per corner its last tick, SD and TD (now, RMS so far), its samples
+        and commands sent / delivered, the last force delivered."""
+        c = self.view.corners or {}
+        table = _table("corner", "tick", "SD m", "TD m", "RMS SD", "RMS TD", "smp s/d",
+                       "cmd s/d", "u N")
+        for name, k in (c.get("corners") or {}).items():
+            table.add_row(str(name), _num(_get(k, "tick"), "d"), _num(_get(k, "sd_m"), ".5f"),
+                          _num(_get(k, "td_m"), ".6f"), _num(_get(k, "rms", "sd_m"), ".5f"),
+                          _num(_get(k, "rms", "td_m"), ".6f"),
+                          f"{_num(_get(k, 'samples_sent'), 'd')}/"
+                          f"{_num(_get(k, 'samples_delivered'), 'd')}",
+                          f"{_num(_get(k, 'commands_sent'), 'd')}/"
+                          f"{_num(_get(k, 'commands_delivered'), 'd')}",
+                          _num(_get(k, "force_N"), ".1f"))
+        return table
 
     def _rms_table(self) -> Table:
         m = self.view.metrics
@@ -504,14 +528,14 @@ def _direct(args: argparse.Namespace) -> tuple[can.BusABC, Callable[[], Any], st
     from netsusp_core.scenario import FrameFormat, load_scenario
 
     from ..cli import open_bus
+    from .corners import CornerTelemetry
     from .follow import FollowLogBus
-    from .telemetry import TelemetryState, check_quarter_car
+    from .telemetry import TelemetryState
 
     if not args.scenario:
         raise NetsuspError("--follow and the bus options need --scenario (the run's scenario "
                            "TOML: the aggregator decodes with its DBC and replays its buffers)")
     scenario = load_scenario(args.scenario)
-    check_quarter_car(scenario)
     keys = args.keys
     if args.follow:
         ended = Path(args.follow).parent / "launch.json"  # the launcher's last file
@@ -524,6 +548,8 @@ def _direct(args: argparse.Namespace) -> tuple[can.BusABC, Callable[[], Any], st
         name = f"{bus.channel_info}"
 
     def make_state() -> Any:
+        if scenario.vehicle is not None:  # the full car: its four corners
+            return CornerTelemetry(scenario, keys=keys)
         return TelemetryState(scenario, keys=keys)
 
     return bus, make_state, name

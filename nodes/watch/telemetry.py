@@ -36,7 +36,7 @@ import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import can
 import numpy as np
@@ -67,6 +67,9 @@ from .replay import CHANNELS, LIVE_LAG_TICKS, Packet, Replay, TickRecord
 
 __all__ = ["Publication", "TelemetryState", "check_quarter_car", "MqttPublisher", "parse_broker",
            "TOPIC_ROOT", "main"]
+
+if TYPE_CHECKING:  # the full car's aggregator imports this module
+    from .corners import CornerTelemetry
 
 log = logging.getLogger("netsusp.telemetry")
 NODES = ("plant", "sensor", "controller", "injector")
@@ -536,10 +539,12 @@ def _received(bus: can.BusABC, stop: threading.Event, *, follow: bool
         yield msg
 
 
-def _read_frames(frames: Iterable[can.Message], make_state: Callable[[], TelemetryState],
-                 offer: Callable[[Iterable[Publication]], None]) -> TelemetryState | None:
+def _read_frames(frames: Iterable[can.Message],
+                 make_state: Callable[[], TelemetryState | CornerTelemetry],
+                 offer: Callable[[Iterable[Publication]], None]
+                 ) -> TelemetryState | CornerTelemetry | None:
     """The reader thread: frames -> aggregator -> the publisher's queue."""
-    state: TelemetryState | None = None
+    state: TelemetryState | CornerTelemetry | None = None
     for msg in frames:
         if state is None:
             state = make_state()  # after the first frame: the run's keys exist by then
@@ -560,7 +565,10 @@ async def _serve(args: argparse.Namespace, scenario: Scenario, frames: Iterable[
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
 
-    def make_state() -> TelemetryState:
+    def make_state() -> TelemetryState | CornerTelemetry:
+        if scenario.vehicle is not None:  # the full car: its four corners, frame by frame
+            from .corners import CornerTelemetry
+            return CornerTelemetry(scenario, keys=args.keys)
         return TelemetryState(scenario, keys=args.keys, passive=not args.no_passive)
 
     state = await asyncio.to_thread(_read_frames, frames, make_state, publisher.offer)
@@ -608,7 +616,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         parse_broker(args.mqtt)
         scenario = load_scenario(args.scenario)
-        check_quarter_car(scenario)
     except NetsuspError as exc:
         print(f"netsusp-telemetry: error: {exc}", file=sys.stderr)
         return 2

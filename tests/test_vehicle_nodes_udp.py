@@ -73,8 +73,12 @@ def test_the_full_car_lockstep_on_the_udp_tier_equals_its_offline_prediction(
                 c["commands_delivered"]) == (299, 300, 300, 300, 300)
         # |RMS(a) - RMS(b)| <= RMS(a - b) <= half the signal's resolution
         assert abs(c["rms"]["sd_m"] - metrics["bus"][corner]["sd"]) <= resolution / 2
+    dash.apply("summary", metrics)  # the run's metrics.json: the whole car's figures
+    car_j = sum(metrics["bus"][c]["j"] for c in CORNERS)
+    assert metrics["car"]["bus"]["j"] == metrics["car"]["offline"]["j"] == car_j
     text = render_text(dash, width=100)
     assert all(f"{corner} " in text for corner in CORNERS) and "300/300" in text
+    assert f"{car_j:.4g}" in text
     # netsusp report RUN_DIR makes the same report again from the folder's files alone
     (run / "metrics.json").unlink()
     assert report.regenerate(run) == run / "report.html"

@@ -20,9 +20,11 @@ from pathlib import Path
 from typing import Any
 
 from netsusp_core.files import write_json
+from netsusp_core.metrics import RunMetrics
 from netsusp_core.prediction import vehicle_prediction
 from netsusp_core.scenario import Scenario
 from netsusp_core.vehicle import CORNERS
+from netsusp_core.vehicle_stages import car_metrics
 
 from ..reports import ControllerReport, InjectorReport, NodeReport, PlantReport, SensorReport
 from ..watch import buslog
@@ -52,6 +54,17 @@ class VehicleResult:
     nodes: dict[str, NodeReport | None] = field(default_factory=dict)
 
     @property
+    def car(self) -> dict[str, dict[str, float]]:
+        """The whole car's figures, bus run and offline (:func:`~netsusp_core.vehicle_stages.
+        car_metrics`: J the corners' sum, each RMS over the four), PDS both ways."""
+        def whole(fig: dict[str, dict[str, float]], pds: float) -> dict[str, float]:
+            corners = [RunMetrics(pds=0.0, **fig[c]) for c in CORNERS]
+            return {**car_metrics(corners).as_dict(), "pds": pds}
+
+        return {"bus": whole(self.bus, self.pds["bus"]),
+                "offline": whole(self.offline, self.pds["offline"])}
+
+    @property
     def max_relative_difference(self) -> float:
         finite = [v for v in self.relative_difference.values() if not math.isnan(v)]
         return max(finite, default=math.nan)
@@ -61,6 +74,7 @@ class VehicleResult:
                                                        "priority": self.priority},
                 "bus": self.bus, "offline": self.offline,
                 "relative_difference": self.relative_difference, "pds": self.pds,
+                "car": self.car,
                 "ticks_done": self.ticks_done, "interrupted": self.interrupted,
                 "frames_per_tick": self.frames_per_tick,
                 **{n: None if r is None else r.to_json() for n, r in self.nodes.items()}}

@@ -363,7 +363,10 @@ class Dashboard:
         table = Table(box=None, padding=(0, 1), pad_edge=False, header_style="bold")
         for name in ("final result", "PDS", "SMA", "SD", "TD", "u", "J"):
             table.add_column(name, justify="left" if name == "final result" else "right")
-        rows: list[tuple[str, Any]] = [("bus run", _get(s, "bus")), ("offline", _get(s, "offline"))]
+        car = _get(s, "car")  # the full car: its whole-car figures (metrics.json "car")
+        figures = car if isinstance(car, dict) else s
+        rows: list[tuple[str, Any]] = [("bus run", _get(figures, "bus")),
+                                       ("offline", _get(figures, "offline"))]
         if isinstance(_get(s, "passive"), dict):
             rows.append(("passive", s["passive"]))
         elif isinstance(_get(m, "passive_rms"), dict):  # the running figure at the end

@@ -25,9 +25,8 @@ from netsusp_core.scenario import load_scenario
 from netsusp_core.vehicle import CORNERS
 from netsusp_nodes.run import report
 from netsusp_nodes.watch import buslog
-from netsusp_nodes.watch.corners import CornerTelemetry
 from netsusp_nodes.watch.monitor import Dashboard, render_text
-from netsusp_nodes.watch.telemetry import TelemetryState
+from netsusp_nodes.watch.telemetry import CornerTelemetry, TelemetryState
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "tests" / "data" / "scenarios_valid" / "full_vehicle_short.toml"

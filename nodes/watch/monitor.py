@@ -114,7 +114,7 @@ class RunView:
     faults: dict[str, Any] | None = None
     telemetry: dict[str, Any] | None = None
     summary: dict[str, Any] | None = None
-    #: The full car: its ``corners`` payload (netsusp_nodes.watch.corners).
+    #: The full car: its ``corners`` payload (netsusp_nodes.watch.telemetry.CornerTelemetry).
     corners: dict[str, Any] | None = None
     #: Clock reading of the newest message (None: none yet).
     last_message: float | None = None
@@ -531,9 +531,8 @@ def _direct(args: argparse.Namespace) -> tuple[can.BusABC, Callable[[], Any], st
     from netsusp_core.scenario import FrameFormat, load_scenario
 
     from ..cli import open_bus
-    from .corners import CornerTelemetry
     from .follow import FollowLogBus
-    from .telemetry import TelemetryState
+    from .telemetry import CornerTelemetry, TelemetryState
 
     if not args.scenario:
         raise NetsuspError("--follow and the bus options need --scenario (the run's scenario "

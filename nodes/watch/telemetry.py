@@ -6,7 +6,8 @@ every tier), decodes every frame with the run's DBC (and its SecOC keys, so that
 frames are counted, not shown) and publishes, under ``netsusp/<run>/``: ``tick`` (QoS 0,
 one per plant tick, in order), ``metrics`` (QoS 0, at most 10 a second of bus time),
 ``status/<node>`` and ``faults`` (QoS 1), ``telemetry`` (QoS 1, its own counters) and at the
-end ``summary`` (QoS 1, retained: the run's metrics.json and the counters).
+end ``summary`` (QoS 1, retained: the run's metrics.json and the counters).  A full-car run
+(``[vehicle]``): ``corners`` instead of ``tick`` and ``metrics`` (:class:`CornerTelemetry`).
 
 Two parts: :class:`TelemetryState`, a pure aggregator (frames in, :class:`Publication` s
 out; no clock but the frames' time stamps, no I/O), which ``netsusp monitor`` can run
@@ -34,9 +35,9 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import can
 import numpy as np
@@ -47,6 +48,7 @@ from netsusp_core.failsafe import ActuatorMode
 from netsusp_core.files import write_json
 from netsusp_core.metrics import RunningRms
 from netsusp_core.protocol import (
+    ActuatorCommand,
     FailSafeReason,
     FaultChannel,
     FaultStats,
@@ -54,22 +56,21 @@ from netsusp_core.protocol import (
     NodeId,
     NodeState,
     NodeStatus,
+    SamplePart,
     SyncRecord,
 )
 from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
+from netsusp_core.vehicle import CORNERS
 
-from ..base import HEARTBEAT_TIMEOUT_S
+from ..base import HEARTBEAT_TIMEOUT_S, scenario_codecs
 from ..cli import OneLineParser
 from . import buslog
-from .buslog import run_codec
+from .buslog import LogDecoder, run_codec, run_security
 from .mqtt import TOPIC_ROOT, parse_broker
 from .replay import CHANNELS, LIVE_LAG_TICKS, Packet, Replay, TickRecord
 
-__all__ = ["Publication", "TelemetryState", "check_quarter_car", "MqttPublisher", "parse_broker",
+__all__ = ["Publication", "TelemetryState", "CornerTelemetry", "check_quarter_car", "MqttPublisher", "parse_broker",
            "TOPIC_ROOT", "main"]
-
-if TYPE_CHECKING:  # the full car's aggregator imports this module
-    from .corners import CornerTelemetry
 
 log = logging.getLogger("netsusp.telemetry")
 NODES = ("plant", "sensor", "controller", "injector")
@@ -372,6 +373,104 @@ class TelemetryState:
 
 
 # -- MQTT ----------------------------------------------------------------------------
+# -- the full car ([vehicle]) ------------------------------------------------------------
+# The full car's run as its frames tell it, corner by corner: the telemetry's aggregator for a
+# ``[vehicle]`` scenario (docs/vehicle.md s. 8).
+#
+# The quarter car's :class:`~netsusp_nodes.watch.telemetry.TelemetryState` replays the run
+# through its stages; this one counts what the bus shows of each corner: its last
+# PLANT_TRUTH (tick, suspension and tyre deflection x1, x2 [m]) and their running RMS, its
+# samples sent (``SENSOR_SAMPLE_c_TX``) and delivered (``_RX``), its commands sent and delivered
+# and the last delivered force [N]; and, as the quarter car's, each node's NODE_STATUS.  It
+# publishes ``corners`` (QoS 0, at most every ``interval_s`` of bus time, and at the end) and
+# ``status/<node>`` (QoS 1, on a change of state, else at most once a second).  Pure: frames
+# in, publications out; no clock but the frames' time stamps.  Each frame is decoded with its
+# corner's codec (:func:`~netsusp_nodes.base.scenario_codecs`, the run's keys: MACs checked).
+
+@dataclass
+class _Corner:
+    """What the bus showed of one corner so far."""
+
+    name: str
+    tick: int = -1
+    x: tuple[float, float] | None = None  # x1, x2 of the last PLANT_TRUTH [m]
+    rms: RunningRms = field(default_factory=lambda: RunningRms("sd", "td"))
+    counts: dict[str, set[int]] = field(default_factory=lambda: {
+        "samples_sent": set(), "samples_delivered": set(), "commands_sent": set(),
+        "commands_delivered": set()})
+    force: float | None = None
+
+    def payload(self) -> dict[str, Any]:
+        sd, td = (None, None) if self.x is None else self.x
+        return {"tick": self.tick, "sd_m": sd, "td_m": td,
+                "rms": {"sd_m": self.rms["sd"], "td_m": self.rms["td"]},
+                **{k: len(v) for k, v in self.counts.items()}, "force_N": self.force}
+
+
+class CornerTelemetry:
+    """The aggregator of a full-car run (module docstring); ``on_frame`` and ``finish``
+    as :class:`~netsusp_nodes.watch.telemetry.TelemetryState`'s."""
+
+    def __init__(self, scenario: Scenario, *, keys: str | None = None,
+                 interval_s: float = 0.1, status_interval_s: float = 1.0) -> None:
+        codecs = scenario_codecs(scenario, run_security(scenario, keys))
+        self.decoders = [LogDecoder(c) for c in codecs]
+        self._corner_of = {fid: c for c in reversed(range(len(codecs)))
+                           for fid in codecs[c].spec.by_id}
+        self.corners = [_Corner(n) for n in CORNERS]
+        self.health = {n: _NodeHealth(n) for n in NODES}
+        self.interval_s, self.status_interval_s = interval_s, status_interval_s
+        self.n_ticks, self.frames, self.ticks_total = scenario.n_ticks, 0, 0
+        self.bus_time, self._published_at = 0.0, -float("inf")
+
+    def on_frame(self, msg: can.Message) -> list[Publication]:
+        self.frames += 1
+        at = float(msg.timestamp or self.bus_time)
+        self.bus_time = max(self.bus_time, at)
+        c = self._corner_of.get(msg.arbitration_id, 0)
+        result, stamp = self.decoders[c](msg)
+        rec, corner, rx = result.record, self.corners[c], result.identity is Identity.RX
+        out: list[Publication] = []
+        if isinstance(rec, SamplePart) and stamp is not None:
+            if result.logical == "PLANT_TRUTH" and stamp > corner.tick:
+                corner.tick, corner.x = stamp, (rec.values[0], rec.values[1])
+                corner.rms.add(sd=rec.values[0], td=rec.values[1])
+                self.ticks_total = min(k.tick for k in self.corners) + 1
+            elif result.logical == "SENSOR_SAMPLE":
+                corner.counts["samples_delivered" if rx else "samples_sent"].add(stamp)
+        elif isinstance(rec, ActuatorCommand):
+            corner.counts["commands_delivered" if rx else "commands_sent"].add(rec.stamp)
+            corner.force = rec.force if rx else corner.force
+        elif isinstance(rec, NodeStatus) and result.message == f"NODE_STATUS_{rec.node.name}":
+            out += self._status(rec, at)
+        if at - self._published_at >= self.interval_s:
+            out.append(self._corners(at))
+        return out
+
+    def _status(self, rec: NodeStatus, at: float) -> list[Publication]:
+        h = self.health[rec.node.name.lower()]
+        h.tick, h.bus_errors, h.e2e_errors = rec.tick, rec.bus_errors, rec.e2e_errors
+        h.heartbeats, h.last_seen, h.alarm = h.heartbeats + 1, at, rec.alarm
+        h.state = "done" if h.name == "plant" and rec.tick >= self.n_ticks else STATE_NAMES[
+            rec.state]
+        seen = (h.state, h.reason, h.alarm)
+        if h.published_as == seen and h.published_at is not None and (
+                at - h.published_at < self.status_interval_s):
+            return []
+        h.published_at, h.published_as = at, seen
+        return [Publication(f"status/{h.name}", h.payload(at), 1)]
+
+    def _corners(self, at: float) -> Publication:
+        self._published_at = at
+        return Publication("corners", {"n_ticks": self.n_ticks, "frames": self.frames,
+                                       "corners": {k.name: k.payload() for k in self.corners}},
+                           0)
+
+    def finish(self) -> list[Publication]:
+        """The end of the frames: the last ``corners``."""
+        return [self._corners(self.bus_time)]
+
+
 class MqttPublisher:
     """Publish what it is offered to one broker, never holding up the offerer.
 
@@ -567,7 +666,6 @@ async def _serve(args: argparse.Namespace, scenario: Scenario, frames: Iterable[
 
     def make_state() -> TelemetryState | CornerTelemetry:
         if scenario.vehicle is not None:  # the full car: its four corners, frame by frame
-            from .corners import CornerTelemetry
             return CornerTelemetry(scenario, keys=args.keys)
         return TelemetryState(scenario, keys=args.keys, passive=not args.no_passive)
 

@@ -97,13 +97,13 @@ class ControllerNode(Node):
         # rejoined mid-run: no command until a sample has arrived (buffer 1 starts empty)
         self.informed |= bool(step.fresh.all()) or not self.joined_at
         # not valid: buffer 1 held beyond the sensor-hold limit, or nothing known yet
-        for c in range(len(self.codecs)):
-            valid = bool(step.valid[c]) and self.informed
-            self.silent += not valid
-            self.send([ActuatorCommand(k, float(step.u[c]), valid)], corner=c)
+        valid = [bool(v) and self.informed for v in step.valid]  # per corner
+        for c, ok in enumerate(valid):
+            self.silent += not ok
+            self.send([ActuatorCommand(k, float(step.u[c]), ok)], corner=c)
         self.tick, self.next_tick = k, k + 1
-        self.state = NodeState.RUNNING if valid else NodeState.DEGRADED
-        self.reason = FailSafeReason.NONE if valid else FailSafeReason.SENSOR_HOLD
+        self.state = NodeState.RUNNING if all(valid) else NodeState.DEGRADED
+        self.reason = FailSafeReason.NONE if all(valid) else FailSafeReason.SENSOR_HOLD
         return True
 
     @property

@@ -116,7 +116,7 @@ class Harness:
         """Accepted packet frames the node's stage took or counted (see the docstring)."""
         node = self.node
         if isinstance(node, InjectorNode):
-            return (sum(ch.hop.counts["seen"] for ch in node.channels)
+            return (sum(ch.hops.counts["seen"] for ch in node.channels)
                     + node.dropped.get("STAMP_OUT_OF_RUN", 0))
         if isinstance(node, PlantNode):
             c = node.stage.counts(0)
@@ -348,7 +348,7 @@ def test_a_forged_stamp_opens_no_phase_of_the_injector() -> None:
         (lost_sync,) = h.senders["controller"].encode(ActuatorCommand(1, 1.0))
         h.feed(lost_sync)  # SYNC(1) lost on the way: the channel's next packet still goes
         assert [b.channel for b in barriers()] == [FaultChannel.CONTROLLER_TO_ACTUATOR]
-        assert h.node.dropped.get(STAMP_OUT_OF_RUN, 0) == 1 and h.node.channels[1].hop.done == 1
+        assert h.node.dropped.get(STAMP_OUT_OF_RUN, 0) == 1 and h.node.channels[1].hops.done == 1
     finally:
         peer.shutdown()
         h.close()
@@ -372,7 +372,7 @@ def test_in_realtime_the_bound_moves_with_the_time_since_the_last_sync() -> None
         assert h.node.dropped.get(STAMP_OUT_OF_RUN, 0) == 1
         h.time.t = at + 2 * T  # t + 2T + T/7: tick 7 (or 8) may be running
         h.feed(command(7))
-        assert h.node.dropped.get(STAMP_OUT_OF_RUN, 0) == 1 and h.node.channels[1].hop.done == 7
+        assert h.node.dropped.get(STAMP_OUT_OF_RUN, 0) == 1 and h.node.channels[1].hops.done == 7
         h.feed(command(40))  # far ahead of any time since
         assert h.node.dropped.get(STAMP_OUT_OF_RUN, 0) == 2
     finally:

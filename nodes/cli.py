@@ -28,6 +28,7 @@ import numpy as np
 from netsusp_core import __version__
 from netsusp_core.errors import BusError, NetsuspError
 from netsusp_core.files import write_json, write_timeseries
+from netsusp_core.protocol import NodeId
 from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
 
 from . import host
@@ -42,6 +43,11 @@ __all__ = ["OneLineParser", "add_node_arguments", "require_channel", "bus_config
            "node_main"]
 
 log = logging.getLogger("netsusp.nodes")
+
+#: The nodes that need the scenario's design computed at start (the controller's gains, the
+#: plant's model); the sensor and the injector do not, so they never load scipy (under qemu
+#: its import alone takes ~10 s: docs/vm.md).
+DESIGNING = frozenset({NodeId.PLANT, NodeId.CONTROLLER})
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -243,7 +249,7 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
                         format=f"%(asctime)s {name:10s} %(levelname)s %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)  # backends warn at import time
     try:
-        scenario = load_scenario(args.scenario, design=cls.designs)
+        scenario = load_scenario(args.scenario, design=cls.node_id in DESIGNING)
         security = None
         check_security(scenario, args.keys, args.insecure)
         if not args.insecure:

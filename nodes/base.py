@@ -43,6 +43,7 @@ from netsusp_core.protocol import (
 )
 from netsusp_core.scenario import Scenario
 
+from . import host
 from .clocks import Clock
 from .keyfile import Security
 from .receive import Receiver, can_filters
@@ -414,8 +415,11 @@ class Node:
 
     def run(self) -> NodeReport:
         """Run until :attr:`done`; BusTimeoutError after BARRIER_TIMEOUT_S without progress
-        (no stage run, no tick moved: a peer that is alive but stuck ends the run too)."""
+        (no stage run, no tick moved: a peer that is alive but stuck ends the run too;
+        before the first stage that times :func:`~netsusp_nodes.host.start_up_factor`)."""
         progress_at = self.clock.now()
+        # until its first stage the node waits for peers still starting (imports, designs)
+        limit = BARRIER_TIMEOUT_S * host.start_up_factor()
         self.step()
         while not self.done:
             if self._stop:
@@ -427,9 +431,9 @@ class Node:
                 self.clock.sleep(timeout)
                 got = None
             if self.step(got):
-                progress_at = self.clock.now()
-            elif self.clock.now() - progress_at > BARRIER_TIMEOUT_S:
-                raise BusTimeoutError(f"{self.node_id.name}: waited {BARRIER_TIMEOUT_S:.0f} s for"
+                progress_at, limit = self.clock.now(), BARRIER_TIMEOUT_S
+            elif self.clock.now() - progress_at > limit:
+                raise BusTimeoutError(f"{self.node_id.name}: waited {limit:.0f} s for"
                                       f" {self.waiting_for()} (tick {self.tick})")
         self.finish()
         return self.report()

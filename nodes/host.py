@@ -21,7 +21,8 @@ if TYPE_CHECKING:  # (the netns helper imports this module: no python-can at run
     import can
 
 __all__ = ["PARENT_ENV", "die_with_parent", "socketcan_state", "NamespaceError", "interfaces",
-           "is_private", "has_multicast_route", "check_udp_allowed", "deep_receive_queue"]
+           "is_private", "has_multicast_route", "check_udp_allowed", "deep_receive_queue",
+           "start_up_factor"]
 
 #: The environment variable that gives a child process its parent's pid.
 PARENT_ENV = "NETSUSP_PARENT_PID"
@@ -124,3 +125,17 @@ def deep_receive_queue(bus: can.BusABC, size: int = 8 << 20) -> None:
             return
         except OSError:
             continue
+
+
+def start_up_factor() -> float:
+    """How much longer nodes take to start here than natively: 5 inside the qemu VM
+    (``NETSUSP_IN_VM``), else 1.
+
+    Under TCG a Python process imports 20-40x slower (docs/vm.md): the plant and the
+    controller, which import scipy and compute their designs, come up tens of seconds after
+    the sensor and the injector (measured: > 35 s for the full car).  The waits that
+    cover peers starting (a node's for its first stage, the launcher's grace before a
+    node's first heartbeat) are stretched by this factor; the waits of a running loop are
+    not.
+    """
+    return 5.0 if os.environ.get("NETSUSP_IN_VM") else 1.0

@@ -188,3 +188,10 @@ def test_a_nodes_bus_gets_a_deep_receive_queue(monkeypatch: pytest.MonkeyPatch) 
         assert got > default and got >= min(2 * (8 << 20), cap), (default, got)
     finally:
         sock.close()
+
+
+def test_start_up_waits_are_stretched_inside_the_vm_only(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("NETSUSP_IN_VM", raising=False)
+    assert host.start_up_factor() == 1.0
+    monkeypatch.setenv("NETSUSP_IN_VM", "1")
+    assert host.start_up_factor() == 5.0

@@ -39,7 +39,7 @@ from netsusp_core.protocol import (
 from netsusp_core.scenario import Scenario
 
 from ..base import HEARTBEAT_TIMEOUT_S, scenario_codecs
-from ..host import PARENT_ENV, socketcan_state
+from ..host import PARENT_ENV, socketcan_state, start_up_factor
 from ..keyfile import KeyRing, Security, read_key_file
 from ..receive import recv_frame
 
@@ -53,7 +53,8 @@ NODES = ("sensor", "controller", "injector", "plant")
 #: With no frame at all on the bus for this long, silences count in wall time [s].
 QUIET_BUS_S = 5.0
 #: A node not heard this long after the first node's heartbeat never started [s]
-#: (the plant waits as long for its peers: netsusp_nodes.base.BARRIER_TIMEOUT_S).
+#: (the plant waits as long for its peers: netsusp_nodes.base.BARRIER_TIMEOUT_S); times
+#: :func:`~netsusp_nodes.host.start_up_factor` inside the VM.
 STARTUP_GRACE_S = 30.0
 def prepare_socketcan(channels: Sequence[str]) -> str:
     """Create missing vcan interfaces (scripts/setup_vcan.sh); the resulting state.
@@ -187,7 +188,7 @@ class Progress(can.Listener):
             return bus_now - beat[0]
         if self.first_heartbeat is None:
             return 0.0
-        return max(0.0, bus_now - self.first_heartbeat - STARTUP_GRACE_S)
+        return max(0.0, bus_now - self.first_heartbeat - STARTUP_GRACE_S * start_up_factor())
 
     def line(self) -> str:
         now = time.monotonic()

@@ -12,12 +12,14 @@ could not be opened (one line, saying why), 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import errno
 import logging
 import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -30,7 +32,7 @@ from netsusp_core.errors import BusError, NetsuspError
 from netsusp_core.files import write_json, write_timeseries
 from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
 
-from . import host
+from . import host, realtime
 from .clocks import clock_for, tune_for_realtime
 from .keyfile import Security, claim_trip, load_keyring
 
@@ -55,7 +57,8 @@ BUS_KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing", "
 
 
 def add_node_arguments(parser: argparse.ArgumentParser, *, run_dir: bool = True) -> None:
-    """--scenario, --run-dir, --log-level, --bus-config, --version and python-can's bus options."""
+    """--scenario, --log-level, --bus-config, --version, --insecure and python-can's bus
+    options; with ``run_dir`` (a node) --run-dir, --profile, --keys, --boot, --rt, --rt-cpu."""
     parser.add_argument("--scenario", required=True, help="scenario TOML file (scenarios/)")
     if run_dir:
         parser.add_argument("--run-dir", help="write this node's report (and the plant's "
@@ -77,6 +80,7 @@ def add_node_arguments(parser: argparse.ArgumentParser, *, run_dir: bool = True)
                             "and verify frames (default $NETSUSP_KEYS)")
         parser.add_argument("--boot", type=int, default=0, help="SecOC boot counter within "
                             "the run's trip (0..15): a restarted node uses the next one")
+        realtime.add_rt_arguments(parser, launcher=False)
     can.cli.add_bus_arguments(parser)
 
 
@@ -189,16 +193,35 @@ def bus_argv(config: dict[str, Any], prefix: str | None = None) -> list[str]:
     return out
 
 
+def _rt(args: argparse.Namespace, scenario: Scenario) -> list[str]:
+    """``--rt``: SCHED_FIFO, mlockall, the CPU (:mod:`.realtime`); what was refused.  A
+    lockstep run's gates open on frames, not times: there it is said once and not applied
+    (a lockstep node never waits for time, and at SCHED_FIFO it would take the CPUs from
+    the launcher)."""
+    if args.rt is None:
+        return []
+    if scenario.mode is not Mode.REALTIME:
+        log.info("--rt: scenario %s is lockstep: no effect (default scheduling)", scenario.name)
+        return []
+    refused = realtime.apply(args.rt, args.rt_cpu)
+    log.info("--rt: running under %s", realtime.policy(refused))
+    return refused
+
+
 def _interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def _write_report(node: Node, run_dir: str | None, scenario_period_s: float) -> None:
-    """The node's report (and the plant's time series) into ``run_dir``, if given."""
+def _write_report(node: Node, run_dir: str | None, scenario_period_s: float,
+                  refused: Sequence[str] = ()) -> None:
+    """The node's report (and the plant's time series) into ``run_dir``, if given, with
+    the scheduling the node ran under as the kernel says (``refused``: what --rt asked
+    for and did not get)."""
     if not run_dir:
         return
     name = node.node_id.name.lower()
-    write_json(Path(run_dir) / f"{name}.json", node.report().to_json())
+    report = dataclasses.replace(node.report(), scheduling=realtime.policy(refused))
+    write_json(Path(run_dir) / f"{name}.json", report.to_json())
     if columns := node.outputs():
         t = next(iter(columns.values()))
         ticks = np.arange(len(t), dtype=np.float64)
@@ -217,13 +240,14 @@ def _run(node: Node, profile: str | None) -> NodeReport:
             prof.dump_stats(profile)
 
 
-def _partial(node: Node | None, run_dir: str | None, period_s: float, status: int) -> int:
+def _partial(node: Node | None, run_dir: str | None, period_s: float, status: int,
+             refused: Sequence[str] = ()) -> int:
     """Write what the node did so far, marked ``interrupted``; ``status`` to exit with."""
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut it short
     if node is not None:
         node.interrupted = True
         try:
-            _write_report(node, run_dir, period_s)
+            _write_report(node, run_dir, period_s, refused)
         except (OSError, NetsuspError, ValueError) as exc:
             log.error("could not write the partial report: %s", exc)
     return status
@@ -259,7 +283,7 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
     signal.signal(signal.SIGTERM, _interrupt)
     host.die_with_parent()  # SIGTERM when the launcher dies, even by SIGKILL
     buses: list[can.BusABC] = []
-    node = None
+    node, refused = None, list[str]()
     try:
         try:
             fd = scenario.frame_format is FrameFormat.FD
@@ -274,15 +298,16 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
         if scenario.mode is Mode.REALTIME:
             log.info("realtime: %s", ", ".join(tune_for_realtime()) or "default scheduling")
         node = cls(buses[0], scenario, clock_for(scenario), buses[1:], security)
+        refused = _rt(args, scenario)  # after the node's set-up: its design runs at nice
         _run(node, args.profile)
-        _write_report(node, args.run_dir, scenario.sample_period_s)
+        _write_report(node, args.run_dir, scenario.sample_period_s, refused)
         return 0
     except KeyboardInterrupt:
         log.info("interrupted at tick %d: writing a partial report", node.tick if node else 0)
-        return _partial(node, args.run_dir, scenario.sample_period_s, 130)
+        return _partial(node, args.run_dir, scenario.sample_period_s, 130, refused)
     except NetsuspError as exc:
         log.error("%s", exc)
-        return _partial(node, args.run_dir, scenario.sample_period_s, 1)
+        return _partial(node, args.run_dir, scenario.sample_period_s, 1, refused)
     finally:
         if node is not None:
             node.close()

@@ -45,6 +45,9 @@ class NodeReport:
     #: The security alarm (:meth:`netsusp_core.alarm.SecurityAlarm.summary`): threshold,
     #: window_ticks, raised_at_tick (None: never), events, counts by reason and frame.
     security: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: The scheduling it ran under, read from the kernel at the end (realtime.policy):
+    #: policy, priority, nice, mlockall, locked_kib, cpus, refused.
+    scheduling: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The report as JSON data, with ``schema`` and ``kind`` (the report class)."""

@@ -42,7 +42,7 @@ from netsusp_core.errors import BusError, NetsuspError
 from netsusp_core.files import write_json
 from netsusp_core.scenario import FrameFormat, Mode, Scenario, load_scenario
 
-from .. import host
+from .. import host, realtime
 from ..cli import (
     INSECURE,
     OneLineParser,
@@ -104,6 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mqtt", nargs="?", const="localhost:1883", metavar="HOST[:PORT]",
                     help="publish the run live to this MQTT broker (default localhost:1883): "
                     "a telemetry process on this host follows bus.log (docs/telemetry.md)")
+    realtime.add_rt_arguments(ap, launcher=True)
     ap.add_argument("--nodes-only", action="store_true", help=argparse.SUPPRESS)
     return ap
 
@@ -181,6 +182,8 @@ def _node_commands(args: argparse.Namespace, configs: list[dict[str, Any]], scen
     """Each node's command line; with a gateway the controller sits on the second bus."""
     main, gateway = configs[0], (configs[1] if len(configs) > 1 else None)
     commands = {}
+    rt = args.rt  # None for a lockstep scenario (run() said so)
+    cpus = realtime.spread_cpus(supervise.NODES, args.rt_cpus) if rt is not None else {}
     for name in supervise.NODES:
         bus = bus_argv(main)
         if gateway is not None and name == "controller":
@@ -190,7 +193,8 @@ def _node_commands(args: argparse.Namespace, configs: list[dict[str, Any]], scen
         commands[name] = [sys.executable, "-m", f"netsusp_nodes.{name}", "--scenario",
                           str(scenario_path), "--run-dir", str(run_dir), "--log-level",
                           args.log_level, *bus,
-                          *(["--keys", args.keys] if args.keys else ["--insecure"])]
+                          *(["--keys", args.keys] if args.keys else ["--insecure"]),
+                          *realtime.rt_argv(rt, cpus.get(name))]
     return commands
 
 
@@ -207,6 +211,9 @@ def _inner_argv(args: argparse.Namespace, tier: Tier, run_dir: Path) -> list[str
         argv += ["--gateway-channel", "udp1"]  # the udp tier's second group
     if args.restart:
         argv.append("--restart")
+    if args.rt is not None:  # the CPUs: the tier's own (the VM's), unless named
+        argv += ["--rt", str(args.rt)]
+        argv += ["--rt-cpus", ",".join(map(str, args.rt_cpus))] if args.rt_cpus else []
     argv += ["--keys", args.keys] if args.keys else ["--insecure"]  # as the host made them
     return argv
 
@@ -283,6 +290,12 @@ def run(args: argparse.Namespace) -> int:
     if args.restart and scenario.mode is not Mode.REALTIME:
         raise NetsuspError("--restart: only a realtime run can take a node back (lockstep "
                            "ends cleanly with partial results instead)")
+    if args.rt is not None and scenario.mode is not Mode.REALTIME:
+        if not args.nodes_only:
+            print(f"netsusp: --rt: scenario {scenario.name} is lockstep (its gates open on "
+                  "frames, not times): no effect, the nodes run under default scheduling",
+                  flush=True)
+        args.rt = None
     if not _inside(tier):
         assert tier is not None
         if tier is Tier.VM:

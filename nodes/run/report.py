@@ -312,9 +312,17 @@ def table(result: RunResult) -> str:
     for r in result.restarts:
         lines.append(f"restarted {r['node']} at plant tick {r['plant_tick']} ({r['why']}): "
                      "the offline prediction knows no restart")
-    cpu = [(n, None if r is None else r.timing.cpu_per_tick_median_us) for n, r in (
+    nodes: list[tuple[str, NodeReport | None]] = [
         ("plant", result.plant), ("sensor", result.sensor),
-        ("controller", result.controller_node), ("injector", result.injector))]
+        ("controller", result.controller_node), ("injector", result.injector)]
+    cpu = [(n, None if r is None else r.timing.cpu_per_tick_median_us) for n, r in nodes]
+    sched = [(n, r.scheduling) for n, r in nodes if r is not None and r.scheduling]
+    if sched:
+        lines.append("scheduling: " + ", ".join(
+            f"{n} {s['policy']}" + (f" {s['priority']}" if s.get("priority") else "")
+            + (" mlockall" if s.get("mlockall") else "") + (
+                f" (refused {'; '.join(s['refused'])})" if s.get("refused") else "")
+            for n, s in sched))
     lines.append("CPU per tick (median): " + ", ".join(
         f"{n} {v:.0f} us" if v is not None and np.isfinite(v) else f"{n} -" for n, v in cpu))
     if result.mode is Mode.REALTIME:

@@ -198,6 +198,25 @@ def _timing(run_dir: Path, result: RunResult) -> str:
     return "\n".join(parts)
 
 
+def _scheduling(result: RunResult) -> str:
+    """Per node the scheduling it ran under, as its kernel said at the end (``--rt``)."""
+    nodes = [r for r in (result.plant, result.sensor, result.controller_node, result.injector)
+             if r is not None and r.scheduling]
+    if not nodes:
+        return ""
+    rows = [[f"<td>{_e(r.node)}</td>", *(f"<td>{_e(r.scheduling.get(k))}</td>" for k in (
+        "policy", "priority", "nice", "mlockall")),
+        _cell(r.scheduling.get("locked_kib"), "{:.0f}", f"scheduling.{r.node}.locked_kib"),
+        f"<td>{_e(','.join(map(str, r.scheduling.get('cpus', []))))}</td>",
+        f"<td>{_e('; '.join(r.scheduling.get('refused', [])) or '–')}</td>"] for r in nodes]
+    return ("<h2>Scheduling</h2><p class=note>What each node ran under, read from its kernel "
+            "at the end of the run (<code>--rt</code>: SCHED_FIFO, mlockall, a CPU; "
+            "docs/nodes.md, <i>Realtime scheduling</i>); refused: what --rt asked for and the "
+            "kernel did not grant.</p>"
+            + _table(["node", "policy", "priority", "nice", "mlockall", "locked [KiB]", "CPUs",
+                      "refused"], rows, "scheduling"))
+
+
 def _security(result: RunResult, scenario: Scenario) -> str:
     """The security section: the alarm per node, refused frames by reason and frame."""
     sec = result.security
@@ -282,7 +301,7 @@ def page(run_dir: Path, scenario: Scenario, result: RunResult,
         "<h2>Security</h2>", _security(result, scenario),
         "<h2>Counters</h2>", _counters(result),
         "<h2>Bus load</h2>", _bus_load(result, scenario),
-        _timing(run_dir, result),
+        _timing(run_dir, result), _scheduling(result),
         "<p class=note>Made by <code>netsusp report</code> from the files of this run folder."
         "</p>",
     ]

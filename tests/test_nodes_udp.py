@@ -42,8 +42,11 @@ def test_lockstep_on_the_udp_tier_equals_the_offline_prediction(
     assert metrics["bus"]["pds"] == metrics["offline"]["pds"] > 0
     assert set(metrics["frames_per_tick"]) == buses
     for node in ("plant", "sensor", "controller", "injector"):  # CPU measured per node
-        assert metrics[node if node != "controller" else "controller_node"]["timing"][
-            "cpu_per_tick_median_us"] > 0
+        report = metrics[node if node != "controller" else "controller_node"]
+        assert report["timing"]["cpu_per_tick_median_us"] > 0
+        # no --rt, lockstep: the policy the kernel gave, recorded all the same
+        assert report["scheduling"]["policy"] == "SCHED_OTHER"
+        assert report["scheduling"]["refused"] == [] and report["scheduling"]["cpus"]
     assert (run / "bus.log").stat().st_size > 0 and (run / "run.png").exists()
     assert "max rel. diff" in p.stdout and "frames per tick" in p.stdout
 

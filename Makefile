@@ -5,6 +5,8 @@ BIN     := $(VENV)/bin
 SCENARIO ?= scenarios/table2_a.toml
 # socketcan | vm | udp; empty: the first that works here (docs/nodes.md, Transport tiers)
 TRANSPORT ?=
+# realtime scenarios: SCHED_FIFO priority, e.g. RT=50 (docs/nodes.md, Realtime scheduling)
+RT ?=
 STAMP   := $(VENV)/.installed
 
 .PHONY: all venv install test test-fast test-docker lint typecheck bench run tables clean
@@ -52,7 +54,7 @@ tables: $(STAMP)
 	$(BIN)/netsusp tables
 
 run: $(STAMP)
-	$(BIN)/python -m netsusp_nodes.run.launch --scenario $(SCENARIO) $(if $(TRANSPORT),--transport $(TRANSPORT)) $(if $(MQTT),--mqtt $(MQTT))
+	$(BIN)/python -m netsusp_nodes.run.launch --scenario $(SCENARIO) $(if $(TRANSPORT),--transport $(TRANSPORT)) $(if $(RT),--rt $(RT)) $(if $(MQTT),--mqtt $(MQTT))
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache

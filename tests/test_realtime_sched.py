@@ -9,6 +9,7 @@ RLIMIT_MEMLOCK far below a node's size).  No timing figure is asserted.
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import errno
 import json
@@ -211,3 +212,19 @@ def test_rt_reaches_every_node_and_the_inner_launcher_but_not_a_lockstep_run(tmp
     assert all(cmd[-4:] == ["--rt", "50", "--rt-cpu", "0"] for cmd in commands.values())
     inner = launch._inner_argv(args, launch.Tier.UDP, tmp_path / "r")
     assert inner[inner.index("--rt"):inner.index("--rt") + 4] == ["--rt", "50", "--rt-cpus", "0"]
+
+
+def test_a_node_given_rt_with_a_lockstep_scenario_says_so_once_and_applies_nothing(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    from netsusp_core.scenario import load_scenario
+    from netsusp_nodes import cli
+
+    def never(*args: object) -> list[str]:
+        raise AssertionError("applied")
+
+    monkeypatch.setattr(realtime, "apply", never)
+    args = argparse.Namespace(rt=50, rt_cpu=None)
+    with caplog.at_level(logging.INFO, logger="netsusp.nodes"):
+        assert cli._rt(args, load_scenario(LOCKSTEP, design=False)) == []
+    (line,) = [r.getMessage() for r in caplog.records]
+    assert "lockstep: no effect" in line

@@ -4,12 +4,15 @@ Run where the tier's buses are (benchmarks/bench_nodes.py does: inside the qemu 
 SocketCAN, inside a private network namespace for udp_multicast)::
 
     python benchmarks/tier_bench.py OUT.json socketcan|udp [--realtime-periods-ms 1,2,5]
+                                    [--rt [PRIORITY]] [--rt-cpus LIST]
 
 Figures: the raw python-can round-trip rate between two processes (ping-pong) and the
 lockstep tick rate of the four nodes, with the hop bound between them (round trips/s x 2
 / hops per tick); frames per tick; CPU per node per tick; start-up; and realtime runs
 over a list of periods (deadline misses, lateness, the sensor->actuator latency beyond
-the scheduled offset on a probe with no injected delay).
+the scheduled offset on a probe with no injected delay); ``--rt`` runs those realtime
+nodes under SCHED_FIFO (the launcher's ``--rt``, docs/nodes.md, *Realtime scheduling*)
+and records the scheduling each node reported.
 """
 
 from __future__ import annotations
@@ -80,11 +83,13 @@ def round_trips(config: dict[str, Any], n: int) -> float:
     return rate
 
 
-def launch(scenario: Path, out: Path, run_id: str, tier: str) -> tuple[int, dict[str, Any]]:
+def launch(scenario: Path, out: Path, run_id: str, tier: str,
+           extra: tuple[str, ...] = ()) -> tuple[int, dict[str, Any]]:
     """The launcher on this tier (already inside it): exit status and metrics.json."""
     rc = subprocess.run([sys.executable, "-m", "netsusp_nodes.run.launch", "--scenario",
                          str(scenario), "--results", str(out), "--run-id", run_id,
-                         "--transport", tier], cwd=ROOT, capture_output=True).returncode
+                         "--transport", tier, *extra], cwd=ROOT,
+                        capture_output=True).returncode
     path = out / run_id / "metrics.json"
     metrics = json.loads(path.read_text()) if path.exists() else {}
     launch_info = out / run_id / "launch.json"
@@ -134,9 +139,11 @@ def _cpu(metrics: dict[str, Any]) -> dict[str, float]:
         ("injector", "injector"))}
 
 
-def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: float) -> int:
+def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: float,
+         rt: tuple[str, ...] = ()) -> int:
+    """``rt``: launcher options for the realtime runs (``--rt 50`` ...)."""
     config = BUSES[tier]
-    result: dict[str, Any] = {"tier": tier}
+    result: dict[str, Any] = {"tier": tier, "realtime options": list(rt)}
     work = Path(tempfile.mkdtemp(dir=ROOT / "results" if (ROOT / "results").exists() else None))
     rates = [round_trips(config, 1000) for _ in range(3)]
     rt = statistics.median(rates)
@@ -162,7 +169,7 @@ def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: floa
             name = f"rt-{period_ms:g}ms{'-probe' if probe else ''}"
             path = work / f"{name}.toml"
             path.write_text(realtime_text(period_ms / 1e3, rt_duration_s, "fd", probe))
-            rc, m = launch(path, work, name, tier)
+            rc, m = launch(path, work, name, tier, rt)
             if not m:
                 sweep[name] = f"failed ({rc})"
                 continue
@@ -179,6 +186,9 @@ def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: floa
                 "latency beyond T/2 p99 ms": lat["p99"] - period_ms / 2,
                 "frames per tick": m["frames_per_tick"], "cpu per tick us": _cpu(m),
                 "J relative deviation": m["relative_difference"]["j"],
+                "scheduling": {n: (m[key] or {}).get("scheduling") for n, key in (
+                    ("plant", "plant"), ("sensor", "sensor"), ("controller", "controller_node"),
+                    ("injector", "injector"))},
                 "message latency ms": m.get("message_latency_ms", {})}
     result["realtime"] = sweep
     out_path.write_text(json.dumps(result, indent=1))
@@ -193,6 +203,10 @@ if __name__ == "__main__":
     ap.add_argument("tier", choices=sorted(BUSES))
     ap.add_argument("--realtime-periods-ms", default="1,2,5,10")
     ap.add_argument("--realtime-duration-s", type=float, default=10.0)
+    ap.add_argument("--rt", nargs="?", const="50", metavar="PRIORITY",
+                    help="realtime runs under SCHED_FIFO at PRIORITY (the launcher's --rt)")
+    ap.add_argument("--rt-cpus", metavar="LIST", help="with --rt: the launcher's --rt-cpus")
     a = ap.parse_args()
+    rt = (("--rt", a.rt) if a.rt else ()) + (("--rt-cpus", a.rt_cpus) if a.rt_cpus else ())
     raise SystemExit(main(a.out, a.tier, [float(x) for x in a.realtime_periods_ms.split(",")],
-                          a.realtime_duration_s))
+                          a.realtime_duration_s, rt))

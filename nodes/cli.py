@@ -298,7 +298,7 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
         if scenario.mode is Mode.REALTIME:
             log.info("realtime: %s", ", ".join(tune_for_realtime()) or "default scheduling")
         node = cls(buses[0], scenario, clock_for(scenario), buses[1:], security)
-        refused = _rt(args, scenario)  # after the node's set-up: its design runs at nice
+        refused = _rt(args, scenario)  # after the set-up: the design is not run at FIFO
         _run(node, args.profile)
         _write_report(node, args.run_dir, scenario.sample_period_s, refused)
         return 0

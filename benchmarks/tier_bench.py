@@ -140,10 +140,10 @@ def _cpu(metrics: dict[str, Any]) -> dict[str, float]:
 
 
 def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: float,
-         rt: tuple[str, ...] = ()) -> int:
-    """``rt``: launcher options for the realtime runs (``--rt 50`` ...)."""
+         rt_options: tuple[str, ...] = ()) -> int:
+    """``rt_options``: launcher options for the realtime runs (``--rt 50`` ...)."""
     config = BUSES[tier]
-    result: dict[str, Any] = {"tier": tier, "realtime options": list(rt)}
+    result: dict[str, Any] = {"tier": tier, "realtime options": list(rt_options)}
     work = Path(tempfile.mkdtemp(dir=ROOT / "results" if (ROOT / "results").exists() else None))
     rates = [round_trips(config, 1000) for _ in range(3)]
     rt = statistics.median(rates)
@@ -169,7 +169,7 @@ def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: floa
             name = f"rt-{period_ms:g}ms{'-probe' if probe else ''}"
             path = work / f"{name}.toml"
             path.write_text(realtime_text(period_ms / 1e3, rt_duration_s, "fd", probe))
-            rc, m = launch(path, work, name, tier, rt)
+            rc, m = launch(path, work, name, tier, rt_options)
             if not m:
                 sweep[name] = f"failed ({rc})"
                 continue

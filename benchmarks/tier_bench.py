@@ -151,7 +151,8 @@ def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: floa
     result["hop bound ticks/s"] = rt * 2 / HOPS_PER_TICK
     for fmt in ("classic", "fd"):
         path = scenario_file(work, f"lock_{fmt}", "table2_a", frame_format=fmt, duration_s=40.0)
-        rc, m = launch(path, work, f"lockstep-{fmt}", tier)
+        rc, m = launch(path, work, f"lockstep-{fmt}", tier,  # classic: E2E only
+                       ("--insecure",) if fmt == "classic" else ())
         if rc != 0:
             result[f"lockstep {fmt}"] = f"failed ({rc})"
             continue

@@ -49,6 +49,9 @@ def test_simulate_folders_differ_by_road_and_delivery(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.chdir(tmp_path)
+    # the folders' names, not the plots (test_simulate_writes_csv_and_plots draws them): five
+    # PNGs per run were 15 of this test's 17 s
+    monkeypatch.setattr("netsusp_core.plots.plot_comparison", lambda *args, **kwargs: [])
     runs = (["--road", "B"], ["--road", "C"], ["--dsc", "0.5"], ["--coupling", "continuous"],
             ["--mass-reading", "kilograms"], ["--duration", "2"], ["--road-information", "observer"])
     for extra in runs:

@@ -555,9 +555,9 @@ def test_killing_the_broker_mid_run_leaves_the_results_identical(broker: Broker,
     the nodes run whatever the load, the launcher is held (SIGSTOP) from the moment it has
     started the telemetry -- before it starts the nodes -- until the telemetry is
     connected (its first message reached the broker), and the broker is killed once the
-    first SYNC is in bus.log: the nodes then have the rest of the 1,500 ticks to go."""
+    first SYNC is in bus.log: the nodes then have the rest of the 600 ticks to go."""
     _udp_tier_or_skip()
-    scenario_path = DATA / "long_lockstep.toml"
+    scenario_path = DATA / "kill_lockstep.toml"
     n = load_scenario(scenario_path).n_ticks
     # returns at its first message; the guard is long: SCHED_IDLE waits for an idle CPU
     sub = Subscriber(broker.port, until="telemetry", timeout_s=600)

@@ -155,9 +155,14 @@ def bus_config(args: argparse.Namespace, prefix: str | None = None) -> dict[str,
 
 
 def open_bus(args: argparse.Namespace, prefix: str | None = None, *,
-             fd: bool = False) -> can.BusABC:
+             fd: bool = False, deep_queue: bool = True) -> can.BusABC:
     """Open the bus of :func:`bus_config` (``fd``: with CAN FD frames, as an FD scenario
-    needs); BusError naming it and why if that fails."""
+    needs); BusError naming it and why if that fails.
+
+    ``deep_queue``: an 8 MiB receive queue (:func:`~netsusp_nodes.host.deep_receive_queue`),
+    for lockstep and for watching, where no frame may be lost; a realtime node keeps the
+    kernel's default, which sheds a flood's backlog instead of working through stale frames
+    after their deadlines."""
     config = bus_config(args, prefix) | ({"fd": True} if fd else {})
     where = f"{config['interface']}:{config.get('channel')}"
     if config["interface"] == "udp_multicast":
@@ -176,7 +181,8 @@ def open_bus(args: argparse.Namespace, prefix: str | None = None, *,
         elif isinstance(exc, ImportError | NameError):  # e.g. kvaser without canlib
             hint = f" (python-can's {config['interface']} backend lacks its driver library)"
         raise BusError(f"cannot open CAN bus {where}: {exc}{hint}") from exc
-    host.deep_receive_queue(bus)
+    if deep_queue:
+        host.deep_receive_queue(bus)
     return bus
 
 
@@ -293,8 +299,9 @@ def node_main(cls: type[Node], doc: str | None, argv: list[str] | None = None) -
     try:
         try:
             fd = scenario.frame_format is FrameFormat.FD
-            buses.append(open_bus(args, fd=fd))
-            buses += [open_bus(args, prefix, fd=fd) for prefix in cls.extra_buses
+            deep = scenario.mode is not Mode.REALTIME
+            buses.append(open_bus(args, fd=fd, deep_queue=deep))
+            buses += [open_bus(args, prefix, fd=fd, deep_queue=deep) for prefix in cls.extra_buses
                       if _given(args, prefix).get("channel")]
         except BusError as exc:
             log.error("%s", exc)

@@ -23,9 +23,11 @@ import numpy as np
 import pytest
 
 from netsusp_core.protocol import Codec
+from netsusp_core.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
 ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / "tests" / "data" / "scenarios_valid"
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +98,8 @@ def test_realtime_smoke_run_reports_jitter_and_misses(session: Path) -> None:
     assert run["rc"] == (0 if m["verdict"]["kept_time"] else 4), run["stdout"]
     assert (session / "attacks" / "flood_all" / "timing.png").exists()
     t = m["plant"]["timing"]
-    assert t["events"] == 300  # 30 s at T = 0.1 s: one gate per tick
+    # one gate per tick: tests/data/scenarios_valid/fd_realtime_flood.toml's (16 s at 0.1 s)
+    assert t["events"] == load_scenario(DATA / "fd_realtime_flood.toml").n_ticks
     assert np.isfinite(t["lateness_p99_ms"]) and "deadline_misses" in t
     assert "deadline_misses" in m["controller_node"]["timing"]
     assert np.isfinite(m["bus"]["j"])

@@ -64,15 +64,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario")
     ap.add_argument("--transport", default="udp", choices=("udp", "socketcan"))
     ap.add_argument("--rate", type=int, default=1000, help="py-spy samples per second")
+    ap.add_argument("--interface", choices=("netsusp_udp", "udp_multicast"),
+                    help="udp tier: python-can's udp_multicast (no kernel filter) instead")
     args = ap.parse_args(argv)
     spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
     work = Path(tempfile.mkdtemp())
     raw = work / "samples.txt"
+    # the whole launcher (it makes the run's keys and enters the namespace or the VM)
     launcher = [sys.executable, "-m", "netsusp_nodes.run.launch", "--scenario", args.scenario,
                 "--transport", args.transport, "--results", str(work), "--run-id", "profiled",
-                "--nodes-only"]
-    if args.transport == "udp":
-        launcher = [sys.executable, "-m", "netsusp_nodes.run.netns", *launcher]
+                *(["--interface", args.interface] if args.interface else [])]
     subprocess.run([spy, "record", "--gil", "-r", str(args.rate), "-f", "raw", "-o", str(raw),
                     "--subprocesses", "--", *launcher], check=True, capture_output=True)
     shares: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)

@@ -165,7 +165,7 @@ def open_bus(args: argparse.Namespace, prefix: str | None = None, *,
     after their deadlines."""
     config = bus_config(args, prefix) | ({"fd": True} if fd else {})
     where = f"{config['interface']}:{config.get('channel')}"
-    if config["interface"] == "udp_multicast":
+    if config["interface"] in host.UDP_INTERFACES:
         try:
             host.check_udp_allowed()
         except host.NamespaceError as exc:

@@ -22,11 +22,16 @@ if TYPE_CHECKING:  # (the netns helper imports this module: no python-can at run
 
 __all__ = ["PARENT_ENV", "die_with_parent", "socketcan_state", "NamespaceError", "interfaces",
            "is_private", "has_multicast_route", "check_udp_allowed", "deep_receive_queue",
-           "start_up_factor"]
+           "UDP_INTERFACES", "start_up_factor"]
 
 #: The environment variable that gives a child process its parent's pid.
 PARENT_ENV = "NETSUSP_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
+
+
+#: python-can interfaces that are multicast UDP (a node opens them only in a private
+#: network namespace): python-can's own, and the udp tier's filtered one (udpbus.py).
+UDP_INTERFACES = ("udp_multicast", "netsusp_udp")
 
 
 def die_with_parent(sig: int = signal.SIGTERM, parent: int | None = None) -> None:

@@ -55,7 +55,7 @@ CLASSIC_ATTACKS: dict[str, tuple[str, ...]] = {
     "big_force_83886": ("big_force", "--force", "83886"),
     "heartbeat_classic": ("heartbeat",),
 }
-UDP = {"interface": "udp_multicast", "channel": "239.74.163.2",
+UDP = {"interface": "netsusp_udp", "channel": "239.74.163.2",  # the tier's own bus
        "bus_kwargs": json.dumps({"port": 43113})}
 
 

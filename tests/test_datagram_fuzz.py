@@ -1,6 +1,7 @@
 """No datagram kills anything: raw UDP datagrams at every process of a udp-tier run.
 
-python-can's udp_multicast hands every process on the group whatever arrives: a 1-byte
+python-can's udp_multicast hands every process on the group whatever arrives (netsusp_udp,
+the tier's bus, every process on the groups of the IDs it reads): a 1-byte
 datagram, msgpack that is not a map, maps that are no frame, frames whose ``channel`` holds a
 newline.  A foreign process in the run's namespace sends such datagrams (hypothesis draws
 most of them, derandomized: the same every run) while a lockstep run goes: the run must end
@@ -17,12 +18,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cantools
 import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from netsusp_nodes import host
+from netsusp_nodes.udpbus import FILTER_PORT_OFFSET, id_group
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "tests" / "data" / "scenarios_valid" / "e2e_lockstep.toml"
@@ -83,11 +86,13 @@ while True:  # the plant's first SYNC: every node is up and the loop ticks
             break
     except (ValueError, AttributeError, msgpack.exceptions.ExtraData):
         pass
+targets = [(g, int(sys.argv[5])) for g in json.loads(sys.argv[4])]
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
 s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
 for rounds in range(3):  # paced: a burst would overflow the sockets' queues (a flood, not
-    for d in datagrams:   # this test's subject), and lockstep waits for every frame
-        s.sendto(d, (group, port))
+    for i, d in enumerate(datagrams):   # this test's subject), and lockstep waits for
+        s.sendto(d, (group, port))      # every frame; the recorder hears the bus's group,
+        s.sendto(d, targets[i % len(targets)])  # a node only the groups of its IDs
         time.sleep(0.0005)
 print(3 * len(datagrams))
 """
@@ -98,6 +103,9 @@ print(3 * len(datagrams))
     reason="needs a private network namespace (root or user namespaces)")
 def test_no_datagram_kills_a_node_or_the_recorder(tmp_path: Path) -> None:
     datagrams = _datagrams()
+    # netsusp_udp: a node hears only the groups of the IDs it reads (nodes/udpbus.py)
+    groups = [id_group(m.frame_id, m.is_extended_frame)
+              for m in cantools.database.load_file(ROOT / "dbc" / "netsusp.dbc").messages]
     (tmp_path / "datagrams.json").write_text(json.dumps([d.hex() for d in datagrams]))
     proc = subprocess.Popen(
         [sys.executable, "-m", "netsusp_nodes.run.launch", "--scenario", str(SCENARIO),
@@ -110,7 +118,8 @@ def test_no_datagram_kills_a_node_or_the_recorder(tmp_path: Path) -> None:
         if sender is None and (m := re.search(r"--net=/proc/(\d+)/ns/net", line)):
             sender = subprocess.Popen(
                 ["nsenter", f"--net=/proc/{m.group(1)}/ns/net", sys.executable, "-c", SENDER,
-                 str(tmp_path / "datagrams.json"), GROUP, str(PORT)],
+                 str(tmp_path / "datagrams.json"), GROUP, str(PORT), json.dumps(groups),
+                 str(PORT + FILTER_PORT_OFFSET)],
                 stdout=subprocess.PIPE, text=True)
     proc.wait(300)
     assert sender is not None, "".join(lines)

@@ -136,8 +136,10 @@ def _configs(args: argparse.Namespace, tier: Tier | None,
              scenario: Scenario) -> list[dict[str, Any]]:
     """The python-can configurations of the run's buses: main (and the gateway's)."""
     fd = scenario.frame_format is FrameFormat.FD
-    if tier is Tier.UDP:
-        return udp_buses(_gateway(args), fd)
+    if tier is Tier.UDP:  # -i udp_multicast: python-can's own, unfiltered
+        asked = bus_config(args)["interface"]
+        return udp_buses(_gateway(args), fd,
+                         asked if asked in host.UDP_INTERFACES else "netsusp_udp")
     configs = [bus_config(args)] + ([bus_config(args, "gateway")] if _gateway(args) else [])
     if configs[0]["interface"] == "virtual":
         raise BusError("-i virtual links buses inside one process only, and the nodes are "
@@ -208,8 +210,11 @@ def _inner_argv(args: argparse.Namespace, tier: Tier, run_dir: Path) -> list[str
         if _gateway(args):
             argv += bus_argv({**bus_config(args, "gateway"), "interface": "socketcan"},
                              "gateway")
-    elif _gateway(args):
-        argv += ["--gateway-channel", "udp1"]  # the udp tier's second group
+    else:
+        if bus_config(args)["interface"] == "udp_multicast":  # python-can's, unfiltered
+            argv += ["--interface", "udp_multicast"]
+        if _gateway(args):
+            argv += ["--gateway-channel", "udp1"]  # the udp tier's second group
     if args.restart:
         argv.append("--restart")
     if args.rt is not None:  # the CPUs: the tier's own (the VM's), unless named
@@ -346,7 +351,7 @@ def _run_nodes(args: argparse.Namespace, scenario: Scenario, run_dir: Path,
           f"{scenario.frame_format} frames) on {main['interface']}:{main.get('channel')}"
           f"{' + ' + str(configs[1].get('channel')) if len(configs) > 1 else ''} -> {run_dir}",
           flush=True)
-    if main["interface"] == "udp_multicast":
+    if main["interface"] in host.UDP_INTERFACES:
         print(f"netsusp: {viewer_hint(os.getpid())}", flush=True)
     buses: list[can.BusABC] = []
     logger = can.Logger(str(run_dir / "bus.log"))

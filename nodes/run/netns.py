@@ -8,7 +8,9 @@ makes one with nothing but the standard library (no ``ip``, no ``unshare`` binar
 1. ``unshare(CLONE_NEWNET)`` (root), else ``unshare(CLONE_NEWUSER | CLONE_NEWNET)``
    with the caller mapped to root inside (unprivileged user namespaces);
 2. ``lo`` up with multicast on (``SIOCSIFFLAGS``);
-3. a route 224.0.0.0/4 via ``lo`` (``SIOCADDRT``), so the group is reachable.
+3. a route 224.0.0.0/4 via ``lo`` (``SIOCADDRT``), so the group is reachable;
+4. ``net.ipv4.igmp_max_memberships`` (per namespace) raised from 20 to 2048: a
+   ``netsusp_udp`` bus joins one group per identifier it reads (:mod:`netsusp_nodes.udpbus`).
 
 Then it ``exec``\\ s the command: every process it starts lives in the namespace.
 The same as ``unshare --net sh -c 'ip link set lo up; ip link set lo multicast on;
@@ -38,6 +40,9 @@ __all__ = ["UDP_GROUPS", "enter", "main"]
 #: ports differ because Linux delivers a group's datagrams to every socket bound to
 #: the port (IP_MULTICAST_ALL), whichever group that socket joined.
 UDP_GROUPS = (("239.74.163.2", 43113), ("239.74.163.3", 43114), ("239.74.163.4", 43115))
+
+#: Multicast groups one socket may join in the namespace (the kernel's default is 20).
+MAX_MEMBERSHIPS = 2048
 
 _CLONE_NEWNET = 0x40000000
 _CLONE_NEWUSER = 0x10000000
@@ -97,6 +102,10 @@ def enter() -> None:
                 raise NamespaceError(code, f"route 224.0.0.0/4 dev lo: {os.strerror(code)}")
     if not is_private():  # never multicast on a network that leaves the machine
         raise NamespaceError(errno.EEXIST, f"the new namespace has interfaces {interfaces()}")
+    try:  # best effort: without it a bus reading > 20 IDs hears everything (slower only)
+        Path("/proc/sys/net/ipv4/igmp_max_memberships").write_text(str(MAX_MEMBERSHIPS))
+    except OSError:
+        pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -7,7 +7,8 @@ socketcan  the kernel's SocketCAN here: vcan0 (created if missing), a real   yes
            can0 for hardware in the loop
 vm         the same inside a qemu VM whose kernel has it (scripts/vcan_vm.sh) yes
 udp        python-can's ``udp_multicast`` inside a private network           no
-           namespace (:mod:`netsusp_nodes.run.netns`): native speed, nothing
+           namespace (:mod:`netsusp_nodes.run.netns`), filtered by ID in the
+           kernel (``netsusp_udp``, :mod:`netsusp_nodes.udpbus`): native speed, nothing
            leaves the machine; candump does not see it, python-can's
            ``can.viewer`` / ``can.logger`` inside the namespace do
 =========  ================================================================  ==========
@@ -29,7 +30,7 @@ from typing import Any
 
 from netsusp_core.errors import BusError
 
-from ..host import socketcan_state
+from ..host import UDP_INTERFACES, socketcan_state
 from . import netns
 from .supervise import ROOT
 
@@ -55,9 +56,9 @@ def choose(requested: str | None, config: dict[str, Any]) -> tuple[Tier | None, 
     Raises BusError when the requested tier cannot work here.
     """
     interface, channel = config["interface"], str(config.get("channel"))
-    if requested is None and interface not in ("socketcan", "udp_multicast"):
+    if requested is None and interface not in ("socketcan", *UDP_INTERFACES):
         return None, f"the bus as given ({interface}:{channel})"
-    if requested is None and interface == "udp_multicast":
+    if requested is None and interface in UDP_INTERFACES:
         requested = Tier.UDP
     in_vm = bool(os.environ.get("NETSUSP_IN_VM"))
     state = socketcan_state(channel if interface == "socketcan" else "vcan0")
@@ -88,10 +89,14 @@ def choose(requested: str | None, config: dict[str, Any]) -> tuple[Tier | None, 
                       "does not see it; for SocketCAN install qemu-system-x86, docs/vm.md)")
 
 
-def udp_buses(gateway: bool, fd: bool) -> list[dict[str, Any]]:
-    """python-can configurations of the udp tier's buses: main (and the gateway's)."""
+def udp_buses(gateway: bool, fd: bool, interface: str = "netsusp_udp") -> list[dict[str, Any]]:
+    """python-can configurations of the udp tier's buses: main (and the gateway's).
+
+    ``interface``: ``netsusp_udp`` (the kernel filters by ID, :mod:`netsusp_nodes.udpbus`),
+    or python-can's own ``udp_multicast`` when asked for with ``-i`` (every process
+    unpacks every frame: BENCHMARKS.md measures one against the other)."""
     groups = netns.UDP_GROUPS[: 2 if gateway else 1]
-    return [{"interface": "udp_multicast", "channel": group, "port": port, "fd": fd}
+    return [{"interface": interface, "channel": group, "port": port, "fd": fd}
             for group, port in groups]
 
 

@@ -1,0 +1,215 @@
+"""The udp tier's bus: python-can's ``udp_multicast`` with the kernel filtering by identifier.
+
+``udp_multicast`` sends every frame to one multicast group, so every process on the bus is
+woken for every frame and unpacks it (msgpack, a ``can.Message``) before python-can's
+software filter drops it: a third of a node's Python time (docs/nodes.md, *A lean tick*).
+This bus (python-can interface ``netsusp_udp``) sends each frame twice:
+
+1. to the bus's group on its port P, as ``udp_multicast`` does: the launcher's recorder, a
+   watcher, ``can.viewer -i udp_multicast`` see every frame there, unchanged;
+2. to the group of its identifier on the filter port P + :data:`FILTER_PORT_OFFSET`
+   (:func:`id_group`).
+
+A bus handed exact-ID filters (``set_filters``, as every node is) leaves the bus's group and
+joins only the groups of the IDs it reads, on a socket bound to the filter port with
+``IP_MULTICAST_ALL`` off: the kernel drops every other frame before any Python runs.
+python-can's software filter still runs behind it, so hash-sharing IDs (29-bit ones fold
+onto 2**23 groups) change no result.  Filters that are not exact (a mask), none, or a kernel
+that refuses more memberships (``net.ipv4.igmp_max_memberships``, 20 by default; the udp tier's namespace
+raises it to 2048) leave the
+bus on its group, receiving everything: slower, never wrong.
+
+Consequence: a node hears only what a ``netsusp_udp`` bus sends.  A plain ``udp_multicast``
+sender reaches the recorder and the watchers, not the nodes: inject with ``-i netsusp_udp``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import socket
+import struct
+import time
+from typing import Any
+
+import can
+from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+from can.interfaces.udp_multicast.utils import pack_message
+from can.typechecking import CanFilters
+
+__all__ = ["FILTER_PORT_OFFSET", "FilteredUdpBus", "exact_ids", "id_group"]
+
+log = logging.getLogger(__name__)
+
+#: The filter port is the bus's port plus this (the udp tier's buses use 43113-43115).
+FILTER_PORT_OFFSET = 1000
+#: Linux's IP_MULTICAST_ALL / IPV6_MULTICAST_ALL (not in Python's socket module): off, a
+#: socket bound to a port gets only the groups it joined itself, not every group any socket
+#: of the host joined on that port.
+_IP_MULTICAST_ALL, _IPV6_MULTICAST_ALL = 49, 29
+_STD, _EXT = (1 << 11) - 1, (1 << 29) - 1
+_IPV4_BASE = int(ipaddress.IPv4Address("239.128.0.0"))  # 239.128.0.0/9, administrative scope
+_IPV6_BASE = int(ipaddress.IPv6Address("ff15:6e73:7573:7000::"))  # site scope, "nsusp"
+
+
+def id_group(frame_id: int, extended: bool, ipv6: bool = False) -> str:
+    """The multicast group of one identifier: 11-bit IDs one each, 29-bit ones folded
+    onto the rest of 239.128.0.0/9 (IPv6: ff15:6e73:7573:7000::/64, one each)."""
+    if ipv6:
+        return str(ipaddress.IPv6Address(_IPV6_BASE + (int(extended) << 32) + frame_id))
+    offset = frame_id if not extended else (_STD + 1) + frame_id % ((1 << 23) - _STD - 1)
+    return str(ipaddress.IPv4Address(_IPV4_BASE + offset))
+
+
+def exact_ids(filters: CanFilters | None) -> list[tuple[int, bool]] | None:
+    """(ID, extended) of filters that each pass exactly one identifier, or None when any
+    passes more (a mask, no ``extended``) or there are none: the bus must hear everything."""
+    if not filters:
+        return None
+    out = []
+    for f in filters:
+        extended = f.get("extended")
+        full = _EXT if extended else _STD
+        if extended is None or f["can_mask"] & full != full:
+            return None
+        out.append((f["can_id"] & full, bool(extended)))
+    return out
+
+
+class FilteredUdpBus(UdpMulticastBus):
+    """``udp_multicast`` whose exact-ID filters the kernel applies (module docstring).
+
+    Parameters are :class:`can.interfaces.udp_multicast.UdpMulticastBus`'s; the filter
+    port is ``port + FILTER_PORT_OFFSET``.
+    """
+
+    def __init__(self, channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv4,
+                 port: int = 43113, hop_limit: int = 1, fd: bool = True,
+                 **kwargs: Any) -> None:
+        self._ids: list[tuple[int, bool]] | None = None
+        self._filter_rx: GeneralPurposeUdpMulticastBus | None = None
+        self._joined_main = True
+        super().__init__(channel, port, hop_limit, fd=fd, **kwargs)
+        self._sender = self._multicast  # joined to the bus's group; sends both copies
+        self.channel_info = f"netsusp_udp {channel} port {port}"
+        self._ipv6 = self._sender.ip_version == 6
+        self._filter_port = port + FILTER_PORT_OFFSET
+        self._own_groups_only(self._sender._socket)  # else it hears every group on the port
+        self._apply_filters(self._filters)  # BusABC set them before the socket existed
+
+    def _apply_filters(self, filters: CanFilters | None) -> None:
+        if not hasattr(self, "_sender"):
+            return  # BusABC.__init__, before the socket: __init__ applies them again
+        ids = exact_ids(filters)
+        if ids is not None and self._listen(ids):
+            self._ids = ids
+            self._main_group(join=False)
+            self._multicast = self._filter_rx  # type: ignore[assignment]
+        else:
+            self._ids = None
+            self._main_group(join=True)
+            self._multicast = self._sender
+
+    def _listen(self, ids: list[tuple[int, bool]]) -> bool:
+        """Join exactly ``ids``' groups on the filter socket; False if the kernel refuses."""
+        if self._filter_rx is not None:
+            self._filter_rx.shutdown()
+            self._filter_rx = None
+        groups = sorted({id_group(i, ext, self._ipv6) for i, ext in ids})
+        try:
+            rx = GeneralPurposeUdpMulticastBus(groups[0], self._filter_port,
+                                               self._sender.hop_limit)
+        except can.CanInitializationError as exc:
+            log.warning("no kernel filter on %s (%s): every frame is unpacked",
+                        self.channel_info, exc)
+            return False
+        sock = rx._socket
+        try:
+            self._own_groups_only(sock)
+            for group in groups[1:]:
+                self._membership(sock, group, join=True)
+            # the same receive queue as the main socket (host.deep_receive_queue ran on it)
+            size = self._sender._socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+            for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+                if option is not None:
+                    try:
+                        sock.setsockopt(socket.SOL_SOCKET, option, size // 2)  # kernel doubles
+                        break
+                    except OSError:
+                        continue
+        except OSError as exc:  # ENOBUFS: more than igmp_max_memberships groups
+            rx.shutdown()
+            log.warning("no kernel filter for %d IDs on %s (%s): every frame is unpacked",
+                        len(ids), self.channel_info, exc)
+            return False
+        self._filter_rx = rx
+        return True
+
+    def _own_groups_only(self, sock: socket.socket) -> None:
+        if self._ipv6:
+            sock.setsockopt(socket.IPPROTO_IPV6, _IPV6_MULTICAST_ALL, 0)
+        else:
+            sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
+
+    def _main_group(self, join: bool) -> None:
+        """Join or leave the bus's group on the main socket (a no-op if already so); what
+        it queued before leaving is dropped (frames from before the filters)."""
+        if join == self._joined_main:
+            return
+        sock = self._sender._socket
+        self._membership(sock, self._sender.group, join)
+        self._joined_main = join
+        if not join:
+            sock.setblocking(False)
+            try:
+                while True:
+                    sock.recv(65536)
+            except OSError:  # BlockingIOError: empty
+                pass
+            finally:
+                sock.settimeout(self._sender._last_send_timeout)
+
+    def _membership(self, sock: socket.socket, group: str, join: bool) -> None:
+        packed = socket.inet_pton(socket.AF_INET6 if self._ipv6 else socket.AF_INET, group)
+        if self._ipv6:
+            option = socket.IPV6_JOIN_GROUP if join else socket.IPV6_LEAVE_GROUP
+            sock.setsockopt(socket.IPPROTO_IPV6, option, packed + struct.pack("@I", 0))
+        else:
+            option = socket.IP_ADD_MEMBERSHIP if join else socket.IP_DROP_MEMBERSHIP
+            sock.setsockopt(socket.IPPROTO_IP, option,
+                            packed + struct.pack("@I", socket.INADDR_ANY))
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        """The next frame the filters pass (python-can's check behind the kernel's: IDs
+        that share a group, a bus the kernel could not filter), within ``timeout`` [s].
+        Unlike BusABC.recv's own loop, ``timeout=0`` reads on past a frame the filters drop,
+        so a node's drain of what is queued stops only when the queue is empty."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg, _ = super()._recv_internal(left)
+            if msg is None or self._matches_filters(msg):
+                return msg, True
+
+    @property
+    def kernel_filtered(self) -> bool:
+        """Whether the kernel filters this bus's frames (exact-ID filters, groups joined)."""
+        return self._ids is not None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.is_fd and self.protocol is not can.CanProtocol.CAN_FD:
+            raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
+        data = pack_message(msg)  # once, for both copies
+        self._sender.send(data, timeout)  # the bus's group: python-can's own send
+        group = id_group(msg.arbitration_id, msg.is_extended_id, self._ipv6)
+        try:
+            self._sender._socket.sendto(data, (group, self._filter_port))
+        except OSError as exc:
+            raise can.CanOperationError(f"failed to send to {group}: {exc}") from exc
+
+    def shutdown(self) -> None:
+        if self._filter_rx is not None:
+            self._filter_rx.shutdown()
+        self._multicast = self._sender  # python-can closes the main socket
+        super().shutdown()

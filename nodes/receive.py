@@ -10,7 +10,6 @@ bound a blocking wait, as python-can's own ``recv`` does; node logic never sees 
 
 from __future__ import annotations
 
-import math
 import select
 import time
 from collections.abc import Collection, Iterator, Sequence
@@ -20,6 +19,8 @@ from can.typechecking import CanFilter
 
 from netsusp_core.errors import BusError
 from netsusp_core.protocol import ProtocolSpec
+
+from .udpbus import sane_frame
 
 __all__ = ["Receiver", "recv_frame", "can_filters"]
 
@@ -48,33 +49,25 @@ def recv_frame(bus: can.BusABC, timeout: float) -> tuple[can.Message | None, boo
         return None, True
     except can.CanError as exc:
         raise BusError(f"receiving on {bus.channel_info} failed: {exc}") from exc
-    if msg is None:
-        return None, False
-    clean = _sane(msg)
+    if msg is None or _checked(bus):
+        return msg, False
+    clean = sane_frame(msg)
     return clean, clean is None
 
 
-def _sane(msg: can.Message) -> can.Message | None:
-    """The frame with every field of the type and range a CAN frame has, rebuilt (the
-    sender's ``channel`` dropped: any string on udp_multicast), or None.  python-can's
-    ``check`` lets a datagram through with, e.g., a float identifier, which breaks the
-    log writers (a recorder killed by "Unknown format code 'X' for float")."""
-    try:
-        ident, data, stamp = msg.arbitration_id, bytes(msg.data), msg.timestamp
-        flags = (msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd,
-                 msg.bitrate_switch, msg.error_state_indicator)
-        if (type(ident) is not int or not 0 <= ident < (1 << (29 if msg.is_extended_id else 11))
-                or not all(type(f) is bool for f in flags) or type(msg.dlc) is not int
-                or not 0 <= len(data) <= (64 if msg.is_fd else 8)
-                or not isinstance(stamp, int | float) or not math.isfinite(stamp)):
-            return None
-        return can.Message(timestamp=float(stamp), arbitration_id=ident, data=data,
-                           dlc=msg.dlc, is_extended_id=msg.is_extended_id,
-                           is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
-                           is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch,
-                           error_state_indicator=msg.error_state_indicator, check=True)
-    except (TypeError, ValueError, AttributeError, OverflowError):
-        return None
+_CHECKED: dict[type, bool] = {}
+
+
+def _checked(bus: can.BusABC) -> bool:
+    """Whether ``bus``'s frames need no second check: python-can builds SocketCAN's from the
+    kernel's ``can_frame``; ``netsusp_udp`` checks its own (``validated_frames``).  Others
+    (``udp_multicast``, the virtual bus) hand on whatever was sent."""
+    kind = type(bus)
+    known = _CHECKED.get(kind)
+    if known is None:
+        known = _CHECKED[kind] = bool(getattr(kind, "validated_frames", False)) or (
+            kind.__module__.startswith("can.interfaces.socketcan."))
+    return known
 
 
 class Receiver:

@@ -27,18 +27,21 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import math
 import socket
 import struct
 import time
 from typing import Any
 
 import can
+import msgpack  # type: ignore[import-untyped]
 from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
 from can.interfaces.udp_multicast.utils import pack_message
 from can.typechecking import CanFilters
 
-__all__ = ["FILTER_PORT_OFFSET", "FilteredUdpBus", "exact_ids", "id_group"]
+__all__ = ["FILTER_PORT_OFFSET", "FilteredUdpBus", "exact_ids", "frame_from_datagram",
+           "id_group", "sane_frame"]
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +78,63 @@ def exact_ids(filters: CanFilters | None) -> list[tuple[int, bool]] | None:
             return None
         out.append((f["can_id"] & full, bool(extended)))
     return out
+
+
+def sane_frame(msg: can.Message) -> can.Message | None:
+    """The frame with every field of the type and range a CAN frame has, rebuilt (the
+    sender's ``channel`` dropped: any string on udp_multicast), or None.  python-can's
+    ``check`` lets a datagram through with, e.g., a float identifier, which breaks the
+    log writers (a recorder killed by "Unknown format code 'X' for float")."""
+    try:
+        ident, data, stamp = msg.arbitration_id, bytes(msg.data), msg.timestamp
+        flags = (msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd,
+                 msg.bitrate_switch, msg.error_state_indicator)
+        if (type(ident) is not int or not 0 <= ident < (1 << (29 if msg.is_extended_id else 11))
+                or not all(type(f) is bool for f in flags) or type(msg.dlc) is not int
+                or not 0 <= len(data) <= (64 if msg.is_fd else 8)
+                or not isinstance(stamp, int | float) or not math.isfinite(stamp)):
+            return None
+        return can.Message(timestamp=float(stamp), arbitration_id=ident, data=data,
+                           dlc=msg.dlc, is_extended_id=msg.is_extended_id,
+                           is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
+                           is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch,
+                           error_state_indicator=msg.error_state_indicator, check=True)
+    except (TypeError, ValueError, AttributeError, OverflowError):
+        return None
+
+
+_FLAGS = ("is_extended_id", "is_remote_frame", "is_error_frame", "is_fd", "bitrate_switch",
+          "error_state_indicator")
+_DEFAULTS = {"arbitration_id": 0, "is_extended_id": True, "dlc": None, "data": None,
+             **dict.fromkeys(_FLAGS[1:], False)}
+_KEYS = frozenset((*_DEFAULTS, "timestamp", "channel", "is_rx"))  # can.Message's own
+
+
+def frame_from_datagram(datagram: bytes, timestamp: float) -> can.Message | None:
+    """The frame one udp_multicast datagram carries, checked as :func:`sane_frame` checks
+    (the sender's ``timestamp`` and ``channel`` replaced: the arrival, none), built once;
+    None for a map that is no sane frame.  Raises what msgpack or python-can raise for a
+    datagram that is no frame at all (ValueError, TypeError, AttributeError...), as
+    python-can's ``unpack_message`` does: the same datagrams are refused."""
+    fields = msgpack.unpackb(datagram, raw=False)
+    if not fields.keys() <= _KEYS:  # python-can: TypeError, an unexpected keyword
+        raise TypeError(f"not a frame's fields: {sorted(fields.keys() - _KEYS)}")
+    f = _DEFAULTS | fields
+    ident, ext, dlc, data = f["arbitration_id"], f["is_extended_id"], f["dlc"], f["data"]
+    if (type(ident) is not int or not all(type(f[k]) is bool for k in _FLAGS)
+            or not 0 <= ident < (1 << (29 if ext else 11))):
+        return None
+    data = b"" if data is None or f["is_remote_frame"] else bytes(data)  # as can.Message
+    if not 0 <= len(data) <= (64 if f["is_fd"] else 8) or (dlc is not None and type(dlc) is not int):
+        return None
+    try:
+        return can.Message(timestamp=timestamp, arbitration_id=ident, data=data,
+                           dlc=dlc, is_extended_id=ext, is_remote_frame=f["is_remote_frame"],
+                           is_error_frame=f["is_error_frame"], is_fd=f["is_fd"],
+                           bitrate_switch=f["bitrate_switch"],
+                           error_state_indicator=f["error_state_indicator"], check=True)
+    except ValueError:  # python-can's check: a DLC that does not fit the data
+        return None
 
 
 class FilteredUdpBus(UdpMulticastBus):
@@ -180,16 +240,33 @@ class FilteredUdpBus(UdpMulticastBus):
             sock.setsockopt(socket.IPPROTO_IP, option,
                             packed + struct.pack("@I", socket.INADDR_ANY))
 
+    #: What :meth:`recv` returns is checked (:func:`frame_from_datagram`): a receiver
+    #: need not check it again (:func:`netsusp_nodes.receive.recv_frame`).
+    validated_frames = True
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         """The next frame the filters pass (python-can's check behind the kernel's: IDs
         that share a group, a bus the kernel could not filter), within ``timeout`` [s].
         Unlike BusABC.recv's own loop, ``timeout=0`` reads on past a frame the filters drop,
-        so a node's drain of what is queued stops only when the queue is empty."""
+        so a node's drain of what is queued stops only when the queue is empty.  A map
+        that is no sane frame is skipped; a datagram that is no map raises
+        CanOperationError from msgpack's or python-can's error, as udp_multicast does."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg, _ = super()._recv_internal(left)
-            if msg is None or self._matches_filters(msg):
+            got = self._multicast.recv(left)
+            if got is None:
+                return None, True
+            try:
+                msg = frame_from_datagram(got[0], got[2])
+            except Exception as exc:  # what msgpack or python-can raise, as udp_multicast
+                raise can.CanOperationError("could not unpack received message") from exc
+            if msg is None:
+                raise can.CanOperationError("could not unpack received message") from (
+                    ValueError("not a sane CAN frame"))
+            if self.protocol is not can.CanProtocol.CAN_FD and msg.is_fd:
+                continue
+            if self._matches_filters(msg):
                 return msg, True
 
     @property

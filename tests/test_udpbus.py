@@ -14,13 +14,16 @@ import json
 import subprocess
 import sys
 
+import can
+import msgpack
 import pytest
+from can.interfaces.udp_multicast.utils import unpack_message
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from netsusp_nodes.udpbus import exact_ids, id_group
+from netsusp_nodes.udpbus import exact_ids, frame_from_datagram, id_group, sane_frame
 
-pytestmark = pytest.mark.skipif(
+needs_netns = pytest.mark.skipif(
     subprocess.run(["unshare", "--net", "true"], capture_output=True).returncode != 0,
     reason="needs a private network namespace (root or user namespaces)")
 
@@ -86,6 +89,7 @@ def _filter(frame: tuple[int, bool]) -> dict[str, object]:
             "extended": frame[1]}
 
 
+@needs_netns
 @settings(max_examples=8, deadline=None, derandomize=True, database=None)
 @given(frames=st.lists(_frame, min_size=1, max_size=12),
        read=st.lists(_frame, min_size=1, max_size=4),
@@ -128,6 +132,7 @@ rx.shutdown(); tx.shutdown()
 """
 
 
+@needs_netns
 def test_recv_0_drains_past_a_frame_of_a_shared_group() -> None:
     """A node drains its queue with recv(0): a frame of another ID in the same group (the
     kernel let it through) must not end the drain early, as BusABC.recv's would."""
@@ -135,3 +140,55 @@ def test_recv_0_drains_past_a_frame_of_a_shared_group() -> None:
                         DRAIN], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert p.stdout.split(maxsplit=1) == ["True", "[7, 7]\n"]
+
+
+def _python_can(datagram: bytes, timestamp: float) -> can.Message | None | str:
+    """What python-can's udp_multicast plus the receivers' check make of a datagram:
+    the frame, None (a map that is no sane frame), or "raises"."""
+    try:
+        msg = unpack_message(datagram, replace={"timestamp": timestamp}, check=True)
+    except Exception:
+        return "raises"
+    return sane_frame(msg)
+
+
+def _ours(datagram: bytes, timestamp: float) -> can.Message | None | str:
+    try:
+        return frame_from_datagram(datagram, timestamp)
+    except Exception:
+        return "raises"
+
+
+_FIELDS = ["timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
+           "channel", "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator",
+           "check", "x"]
+_VALUES = st.one_of(st.integers(-2, 2**30), st.sampled_from([0, 8, 12, 64, 0x7FF, 0x800]),
+                    st.binary(max_size=70), st.text(max_size=5), st.booleans(), st.none(),
+                    st.floats(allow_nan=True), st.lists(st.integers(0, 300), max_size=9))
+_FRAMES = st.builds(
+    lambda ident, ext, data, fd, dlc: msgpack.packb(
+        {"arbitration_id": ident, "is_extended_id": ext, "data": data, "is_fd": fd,
+         "dlc": dlc if dlc is not None else len(data), "channel": "x", "timestamp": 1.0,
+         "is_remote_frame": False, "is_error_frame": False, "bitrate_switch": fd,
+         "error_state_indicator": False}),
+    st.integers(0, 2**29), st.booleans(), st.binary(max_size=64), st.booleans(),
+    st.one_of(st.none(), st.integers(0, 70)))
+
+
+@settings(max_examples=10_000, deadline=None, derandomize=True, database=None)
+@given(st.one_of(
+    _FRAMES,  # frames as python-can packs them, good and bad
+    st.dictionaries(st.sampled_from(_FIELDS), _VALUES, max_size=8).map(msgpack.packb),
+    st.binary(max_size=40),  # no map at all
+))
+def test_a_datagram_becomes_the_frame_python_can_and_the_check_make_of_it(
+        datagram: bytes) -> None:
+    """netsusp_udp builds each frame once; python-can's unpack_message and the receivers'
+    check (sane_frame) build it twice.  Both must accept, refuse and make the same."""
+    theirs, ours = _python_can(datagram, 5.0), _ours(datagram, 5.0)
+    if isinstance(theirs, can.Message):
+        assert isinstance(ours, can.Message), (datagram, ours)
+        assert ours.equals(theirs, timestamp_delta=0.0) and ours.channel is None
+        assert type(ours.dlc) is int and bytes(ours.data) == bytes(theirs.data)
+    else:  # refused by python-can or by the check: refused here (either way: MALFORMED)
+        assert not isinstance(ours, can.Message), (datagram, theirs, ours)

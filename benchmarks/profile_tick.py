@@ -28,7 +28,8 @@ ROOT = Path(__file__).resolve().parent.parent
 NODES = ("plant", "sensor", "controller", "injector")
 #: (layer, pattern on a frame "function (file:line)"), innermost match wins.
 LAYERS = (
-    ("python-can receive", r"can/(interfaces/\w+/|bus\.py.*recv|message\.py)|msgpack|recvmsg"),
+    ("python-can receive", r"can/(interfaces/\w+/|bus\.py.*recv|message\.py)|msgpack|recvmsg|"
+                           r"nodes/udpbus\.py"),
     ("python-can send", r"can/interfaces/\w+/.*send|packb"),
     ("cantools", r"cantools/"),
     ("netsusp codec (E2E, records)", r"netsusp_core/protocol/"),

@@ -173,7 +173,7 @@ def lockstep(path: Path, work: Path, run_id: str, tier: str, extra: tuple[str, .
         if sender is not None:
             sender.terminate()
             sender.wait(10)
-    if rc != 0:
+    if not m or (rc != 0 and m.get("mode") != "realtime"):  # realtime: 4 = deadlines missed
         return f"failed ({rc})"
     ticks_s = m["plant"]["ticks"] / m["plant"]["tick_loop_s"]
     launch_info = m.get("launch", {})
@@ -227,15 +227,23 @@ def realtime(period_ms: float, duration_s: float, work: Path, name: str, tier: s
 
 
 def scaling(work: Path, tier: str, hop_bound: float, interfaces: list[str],
-            rates: tuple[float, ...] = (2000.0, 5000.0), repeats: int = 3
-            ) -> list[dict[str, Any]]:
-    """Lockstep CPU per tick and ticks/s against the frames per tick: one corner (table2_a,
-    CAN FD), four corners (the full car), four corners with other ECUs' frames at each of
-    ``rates`` [frames/s]; each case on each of ``interfaces``."""
+            repeats: int = 3) -> list[dict[str, Any]]:
+    """CPU per tick against the frames per tick, each case on each of ``interfaces``,
+    medians of interleaved repeats.  Lockstep: one corner (table2_a, CAN FD), the full
+    car's four corners, and the four corners with other ECUs' frames at 1000 frames/s.
+    Realtime at T = 10 ms (one corner: the full car runs in lockstep only): other ECUs'
+    frames at 0, 2000 and 5000 frames/s, 20 and 50 a tick, with the nodes' tick rate
+    fixed, so what a frame no node reads costs a node shows apart from the sender's and
+    the recorder's load."""
     one = scenario_file(work, "scale_one", "table2_a", frame_format="fd", duration_s=40.0)
     four = scenario_file(work, "scale_four", "full_vehicle", duration_s=2.0)
-    cases: list[tuple[str, Path, float]] = [("one corner", one, 0.0), ("four corners", four, 0.0)]
-    cases += [(f"four corners + {r:g} background frames/s", four, r) for r in rates]
+    rt10 = work / "scale_rt10.toml"
+    rt10.write_text(realtime_text(0.01, 5.0, "fd", False))
+    cases: list[tuple[str, Path, float]] = [
+        ("lockstep, one corner", one, 0.0), ("lockstep, four corners", four, 0.0),
+        ("lockstep, four corners + 1000 background frames/s", four, 1000.0),
+        *((f"realtime 10 ms, one corner + {r:g} background frames/s", rt10, r)
+          for r in (0.0, 2000.0, 5000.0))]
     runs: dict[tuple[str, str], list[dict[str, Any] | str]] = {}
     for rep in range(repeats):  # interleaved: a drift of the machine's load hits all alike
         for interface in interfaces:

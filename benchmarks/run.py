@@ -150,7 +150,9 @@ def _table(rows: dict[str, float], fmt: Callable[[str, float], str]) -> list[str
     return lines
 
 
-def _fmt(key: str, v: float) -> str:
+def _fmt(key: str, v: float | None) -> str:
+    if v is None or (isinstance(v, float) and v != v):  # a node that never finished a tick
+        return "n/a"
     if "seed-steps/s" in key:
         return f"{v / 1e6:.2f} M"
     if "ratio" in key:

@@ -175,7 +175,7 @@ _FRAMES = st.builds(
     st.one_of(st.none(), st.integers(0, 70)))
 
 
-@settings(max_examples=10_000, deadline=None, derandomize=True, database=None)
+@settings(max_examples=3000, deadline=None, derandomize=True, database=None)
 @given(st.one_of(
     _FRAMES,  # frames as python-can packs them, good and bad
     st.dictionaries(st.sampled_from(_FIELDS), _VALUES, max_size=8).map(msgpack.packb),

@@ -292,8 +292,6 @@ def run(args: argparse.Namespace) -> int:
     check_security(scenario, args.keys, args.insecure, keys_needed=args.nodes_only)
     if not args.nodes_only and scenario.vehicle is not None:
         vehicle_model(scenario)  # the car's designs that cannot be computed: refused here
-    elif not args.nodes_only:
-        scenario.design()  # a design that cannot be computed is refused here too
     run_dir = _run_dir(args, scenario)
     tier, why = choose(args.transport, bus_config(args))
     phases = supervise.PhaseTimes()
@@ -554,8 +552,8 @@ def _telemetry(args: argparse.Namespace) -> Iterator[None]:
     if args.mqtt is None or args.nodes_only:  # --mqtt "" is the default broker
         yield
         return
-    try:
-        scenario = load_scenario(args.scenario)
+    try:  # the folder's name only: run() computes (and checks) the design
+        scenario = load_scenario(args.scenario, design=False)
         run_dir = _run_dir(args, scenario)
     except NetsuspError:  # run() says why
         yield
@@ -590,7 +588,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     require_channel(parser, args, "gateway")
     if not args.run_id and not args.nodes_only:  # the run folder, named once for all
         try:
-            args.run_id = _run_dir(args, load_scenario(args.scenario)).name
+            args.run_id = _run_dir(args, load_scenario(args.scenario, design=False)).name
         except NetsuspError:
             pass  # run() says why
     if args.mqtt is not None:

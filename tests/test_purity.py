@@ -71,9 +71,10 @@ def test_core_modules_are_pure() -> None:
 NODES = Path(__file__).parent.parent / "nodes"
 #: Where the nodes may read the wall clock: the clocks (as defaults), the launcher's shell,
 #: the in-process harness's own thread supervision and the receive plumbing (a bound on
-#: a blocking wait, as python-can's recv has: also FollowLogBus.recv, a bus backend).
+#: a blocking wait, as python-can's recv has: also FollowLogBus.recv and the udp tier's
+#: FilteredUdpBus._recv_internal, bus backends).
 CLOCK_READERS = {"clocks.py", "receive.py", "supervise.py", "launch.py", "network.py",
-                 "follow.py"}
+                 "follow.py", "udpbus.py"}
 
 
 def test_node_logic_reads_time_only_through_its_clock() -> None:

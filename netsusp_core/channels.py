@@ -34,6 +34,7 @@ from netsusp_core.errors import ParameterError
 from netsusp_core.types import BoolArray, IntArray
 
 __all__ = [
+    "CHANNELS",
     "Forwarder",
     "Hop",
     "Hops",
@@ -53,6 +54,10 @@ __all__ = [
     "bus_model",
     "stack_fates",
 ]
+
+#: The loop's two network channels, by their scenario keys (its tables, the fates' keys):
+#: sensor -> controller (bound m_sc), controller -> actuator (bound m_ca).
+CHANNELS = ("sensor_to_controller", "controller_to_actuator")
 
 #: Independent random streams of one seed (numpy SeedSequence spawn keys).
 STREAMS: dict[str, int] = {

@@ -21,7 +21,7 @@ from cantools.database.can import Signal
 
 import netsusp_core.canbus  # noqa: F401  (registers the bus of [network] model = "can")
 from netsusp_core.canbus.vehicle_bus import Assignment, VehicleBusFates, corner_specs, vehicle_fates
-from netsusp_core.channels import ChannelModel, ChannelRealisation
+from netsusp_core.channels import CHANNELS, ChannelModel, ChannelRealisation
 from netsusp_core.design import design
 from netsusp_core.errors import EncodeError, ParameterError
 from netsusp_core.loop import RoadInformation, Wire
@@ -141,10 +141,9 @@ def corner_fates(scenario: Scenario) -> list[tuple[ChannelRealisation, ChannelRe
     # the offline engine's channel draws without the road: no plant model, so the injector
     # never loads scipy (docs/vm.md)
     sc = scenario
-    keys = ("sensor_to_controller", "controller_to_actuator")
-    fates = draw_fates({key: getattr(sc, key).model for key in keys}, sc.network,
+    fates = draw_fates({key: getattr(sc, key).model for key in CHANNELS}, sc.network,
                        sc.sample_period_s, sc.n_ticks, (sc.m_sc, sc.m_ca), [sc.seed])
-    return [(fates[keys[0]], fates[keys[1]])]
+    return [(fates[CHANNELS[0]], fates[CHANNELS[1]])]
 
 
 def vehicle_prediction(scenario: Scenario) -> VehicleRun:

@@ -55,7 +55,14 @@ from typing import Annotated, Any, Literal, cast
 import numpy as np
 
 import netsusp_dbc
-from netsusp_core.channels import BusSettings, ChannelModel, GilbertElliott, Outage, bus_model
+from netsusp_core.channels import (
+    CHANNELS,
+    BusSettings,
+    ChannelModel,
+    GilbertElliott,
+    Outage,
+    bus_model,
+)
 from netsusp_core.design import ControllerName, Design, design
 from netsusp_core.errors import NetsuspError, ScenarioError, SolverError
 from netsusp_core.failsafe import ActuatorRating, FailSafeLimits
@@ -720,7 +727,7 @@ def _vehicle_rules(f: ScenarioFile) -> None:
         if got != need:
             raise ScenarioError(f"{key}: must be {_toml(need)} with [vehicle] ({why}), got "
                                 f"{_toml(got)}")
-    for section in ("sensor_to_controller", "controller_to_actuator"):
+    for section in CHANNELS:
         if getattr(f, section).delay_bound_s == "rta":
             raise ScenarioError(f"{section}.delay_bound_s: 'rta' is not available with "
                                 "[vehicle] (the car's analysis takes up to a minute: "

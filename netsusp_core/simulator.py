@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from netsusp_core.channels import (
+    CHANNELS,
     BusSettings,
     ChannelModel,
     ChannelRealisation,
@@ -80,10 +81,8 @@ class LoopSpec:
     bus: BusSettings | None = None
 
     def __post_init__(self) -> None:
-        for name, channel, m in (
-            ("sensor_to_controller", self.sensor_to_controller, self.system.m_sc),
-            ("controller_to_actuator", self.controller_to_actuator, self.system.m_ca),
-        ):
+        for name, m in zip(CHANNELS, (self.system.m_sc, self.system.m_ca), strict=True):
+            channel = getattr(self, name)
             if channel.delay_bound_samples != m:
                 raise ParameterError(
                     f"{name}.delay_bound_samples={channel.delay_bound_samples} must equal the"
@@ -148,8 +147,7 @@ def draw_realisation(spec: LoopSpec, seeds: Sequence[int]) -> Realisation:
     if not seeds:
         raise ParameterError("seeds must not be empty")
     system = spec.system
-    channels = {"sensor_to_controller": spec.sensor_to_controller,
-                "controller_to_actuator": spec.controller_to_actuator}
+    channels = {key: getattr(spec, key) for key in CHANNELS}
     fates = draw_fates(channels, spec.bus, system.plant.T, spec.n_ticks,
                        (system.m_sc, system.m_ca), seeds)
     return Realisation(seeds, road_phases(system.exo, seeds), **fates)

@@ -57,6 +57,7 @@ import can
 import numpy as np
 
 from netsusp_core.buffers import NO_STAMP, ReceiveStatus
+from netsusp_core.channels import CHANNELS
 from netsusp_core.failsafe import ActuatorMode
 from netsusp_core.loop import BufferCounts, ControllerStage, LoopRoad, PlantStage
 from netsusp_core.protocol import (
@@ -82,9 +83,7 @@ __all__ = ["CHANNELS", "ChannelTick", "TickRecord", "Packet", "ReplayStep", "Rep
            "ChannelFlags", "RunReplay", "replay_log", "MessageLatencies", "message_latencies",
            "deadline_misses", "LIVE_LAG_TICKS"]
 
-#: The two network channels, by their scenario keys.
-CHANNELS = ("sensor_to_controller", "controller_to_actuator")
-SC, CA = CHANNELS
+SC, CA = CHANNELS  # the two network channels, by their scenario keys
 #: Stamps kept for matching frames of one packet or tick (truths, SYNC times) [ticks].
 MEMORY = 1024
 #: A live replay (the telemetry) gives up waiting for the controller's release of tick k

@@ -707,15 +707,15 @@ def _toml(value: object) -> str:
 
 def _vehicle_rules(f: ScenarioFile) -> None:
     """What the full car's run needs (``[vehicle]``): its frames are the vehicle DBC's
-    (CAN FD) on one CAN bus; its stages have no watchdog, rating or road observer yet, the
-    lockstep run is the one checked against the offline prediction; its buffers' bounds
-    are given (the car's holistic analysis takes up to a minute: docs/vehicle.md s. 7)."""
+    (CAN FD) on one CAN bus; its stages have no watchdog, rating or road observer yet; its
+    buffers' bounds are given (the car's holistic analysis takes up to a minute:
+    docs/vehicle.md s. 7).  Lockstep and realtime alike."""
     if f.vehicle is None:
         return
     rules = [
         ("network.model", f.network.model, "can", "the four corners share one CAN bus"),
         ("frame_format", f.frame_format.value, "fd", "the vehicle DBC's frames are CAN FD"),
-        ("mode", f.mode.value, "lockstep", "the full car runs in lockstep only (so far)"),
+
         ("road_information", f.road_information.value, "paper",
          "the full car's controllers know w(k)"),
         ("failsafe.enabled", f.failsafe.enabled, False,

@@ -8,7 +8,7 @@ from pathlib import Path
 from netsusp_core.scenario import RealtimeLimits, load_scenario
 from netsusp_nodes.clocks import TimingSummary
 from netsusp_nodes.reports import NodeReport
-from netsusp_nodes.run.report import verdict
+from netsusp_nodes.run.result import verdict
 
 SCENARIO = load_scenario(Path(__file__).parent.parent / "scenarios" / "realtime_10ms.toml")
 

@@ -90,3 +90,25 @@ def test_the_quarter_cars_telemetry_refuses_the_full_car_in_one_line() -> None:
     with pytest.raises(NetsuspError, match=r"^scenario full_vehicle_short: \[vehicle\]: the "
                        r"telemetry and the monitor know the quarter car's frames only"):
         TelemetryState(load_scenario(SCENARIO))
+
+
+def test_the_full_car_in_realtime_gets_a_verdict_and_its_exit_status_follows_it(
+        tmp_path: Path) -> None:
+    """Realtime, the delays are the wall clock's: no equality with the prediction, the
+    quarter car's verdict instead (its three checks, the car's J summed over the corners);
+    exit 0 if it kept time, 4 if not (a loaded machine may miss), never 6 (differs)."""
+    scenario = ROOT / "tests" / "data" / "scenarios_valid" / "full_vehicle_realtime_short.toml"
+    p = subprocess.run([sys.executable, "-m", "netsusp_nodes.run.launch", "--scenario",
+                        str(scenario), "--transport", "udp", "--results", str(tmp_path),
+                        "--run-id", "run"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=300)
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    verdict = metrics["verdict"]
+    assert [c["name"] for c in verdict["checks"]] == [
+        "deadline misses", "lateness p99", "J deviation from the offline prediction"]
+    assert p.returncode == (0 if verdict["kept_time"] else 4), p.stderr + p.stdout[-2000:]
+    assert "realtime verdict: " in p.stdout
+    j_bus = sum(metrics["bus"][c]["j"] for c in CORNERS)
+    j_off = sum(metrics["offline"][c]["j"] for c in CORNERS)
+    assert verdict["checks"][2]["value"] == pytest.approx(abs(j_bus - j_off) / j_off)
+    assert metrics["plant"]["timing"]["events"] >= 190  # the plant's gates: one a tick

@@ -515,6 +515,9 @@ def _finish_vehicle(scenario: Scenario, run_dir: Path, started: float, launched:
         print("timing: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in
                                      timing.items()))
     print(f"wrote {run_dir}/: report.html bus.log metrics.json timeseries.csv and node logs")
+    if result.verdict is not None:  # realtime: the wall clock's delays, not the prediction's
+        print(result.verdict.line())
+        return 0 if result.verdict.kept_time else EXIT_LATE
     if result.max_relative_difference > LOCKSTEP_TOLERANCE:
         print(f"netsusp: the lockstep run differs from its offline prediction by "
               f"{result.max_relative_difference:.3g} (relative; at most "

@@ -35,7 +35,7 @@ from netsusp_core.simulator import BatchResult
 from ..reports import ControllerReport, InjectorReport, NodeReport, PlantReport, SensorReport
 from ..watch import buslog, replay
 from . import report_html
-from .result import SCHEMA_VERSION, SHADING, Check, RunResult, Verdict, comparison_lines
+from .result import SCHEMA_VERSION, SHADING, RunResult, comparison_lines, verdict
 
 __all__ = ["collect", "write", "table", "SCENARIO_FILE", "save_scenario", "intervals",
            "REFERENCE_BITRATES", "regenerate"]
@@ -62,22 +62,6 @@ def _read(run_dir: Path, name: str, cls: Any, *, required: bool = True) -> Any:
     if not required and not path.exists():
         return None  # a lost node: the run is reported without it
     return cls.from_json(json.loads(path.read_text(encoding="utf-8")))
-
-
-def verdict(scenario: Scenario, plant: NodeReport, controller: NodeReport | None,
-            deviation: float) -> Verdict:
-    """The realtime verdict from the plant's and the controller's timing and J's deviation."""
-    gates = [r.timing for r in (plant, controller) if r is not None]
-    events = sum(t.events for t in gates)
-    misses = sum(t.deadline_misses for t in gates)
-    limits = scenario.realtime
-    return Verdict([
-        Check("deadline misses", misses / max(1, events), limits.deadline_miss_fraction, ""),
-        Check("lateness p99", max(t.lateness_p99_ms for t in gates), scenario.lateness_limit_ms,
-              " ms"),
-        Check("J deviation from the offline prediction", deviation, limits.relative_deviation,
-              ""),
-    ])
 
 
 def collect(scenario: Scenario, run_dir: Path) -> tuple[RunResult, BatchResult]:

@@ -17,13 +17,13 @@ import numpy as np
 from netsusp_core.design import ControllerName
 from netsusp_core.loop import RoadInformation
 from netsusp_core.metrics import RunMetrics
-from netsusp_core.scenario import Mode
+from netsusp_core.scenario import Mode, Scenario
 from netsusp_core.simulator import BatchResult
 
-from ..reports import ControllerReport, InjectorReport, PlantReport, SensorReport
+from ..reports import ControllerReport, InjectorReport, NodeReport, PlantReport, SensorReport
 from ..watch import replay
 
-__all__ = ["SCHEMA_VERSION", "Check", "Verdict", "RunResult", "reduction", "SHADING",
+__all__ = ["SCHEMA_VERSION", "Check", "Verdict", "verdict", "RunResult", "reduction", "SHADING",
            "comparison_lines"]
 
 #: Version of the ``metrics.json`` layout (keys added since -- passive, channels,
@@ -64,6 +64,22 @@ class Verdict:
         return ("realtime verdict: did NOT keep time (exit 4): " + "; ".join(
             c.text() for c in self.checks if not c.ok) + " -- scenario [realtime] limits, "
             "docs/nodes.md")
+
+
+def verdict(scenario: Scenario, plant: NodeReport, controller: NodeReport | None,
+            deviation: float) -> Verdict:
+    """The realtime verdict from the plant's and the controller's timing and J's deviation."""
+    gates = [r.timing for r in (plant, controller) if r is not None]
+    events = sum(t.events for t in gates)
+    misses = sum(t.deadline_misses for t in gates)
+    limits = scenario.realtime
+    return Verdict([
+        Check("deadline misses", misses / max(1, events), limits.deadline_miss_fraction, ""),
+        Check("lateness p99", max(t.lateness_p99_ms for t in gates), scenario.lateness_limit_ms,
+              " ms"),
+        Check("J deviation from the offline prediction", deviation, limits.relative_deviation,
+              ""),
+    ])
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,9 @@ same bus fates, road and rounding) and sets them side by side, corner by corner.
 counted by the receiving nodes' buffers (the controller's four buffers 1, the plant's four
 buffers 2) and by the offline engine from the fates: two independent counts.  Written:
 ``metrics.json``, ``report.html`` (a table per corner) and the text table the launcher
-prints.  The quarter car's replay of bus.log, its plots and its realtime verdict are
+prints.  A realtime run gets the quarter car's verdict (:func:`.result.verdict`: the
+plant's and the controller's deadline misses and lateness, and the car's total J against the
+offline prediction's).  The quarter car's replay of bus.log and its plots are
 :mod:`.report`'s and are not made for the full car (docs/vehicle.md s. 8).
 """
 
@@ -22,13 +24,13 @@ from typing import Any
 from netsusp_core.files import write_json
 from netsusp_core.metrics import RunMetrics
 from netsusp_core.prediction import vehicle_prediction
-from netsusp_core.scenario import Scenario
+from netsusp_core.scenario import Mode, Scenario
 from netsusp_core.vehicle import CORNERS
 from netsusp_core.vehicle_stages import car_metrics
 
 from ..reports import ControllerReport, InjectorReport, NodeReport, PlantReport, SensorReport
 from ..watch import buslog
-from .result import comparison_lines
+from .result import Verdict, comparison_lines, verdict
 
 __all__ = ["VehicleResult", "collect", "write", "table"]
 
@@ -52,6 +54,8 @@ class VehicleResult:
     interrupted: bool
     frames_per_tick: dict[str, float]
     nodes: dict[str, NodeReport | None] = field(default_factory=dict)
+    #: A realtime run's: did it keep time (None in lockstep).
+    verdict: Verdict | None = None
 
     @property
     def car(self) -> dict[str, dict[str, float]]:
@@ -77,6 +81,10 @@ class VehicleResult:
                 "car": self.car,
                 "ticks_done": self.ticks_done, "interrupted": self.interrupted,
                 "frames_per_tick": self.frames_per_tick,
+                **({} if self.verdict is None else {"verdict": {
+                    "kept_time": self.verdict.kept_time,
+                    "checks": [{"name": c.name, "value": c.value, "limit": c.limit,
+                                "ok": c.ok} for c in self.verdict.checks]}}),
                 **{n: None if r is None else r.to_json() for n, r in self.nodes.items()}}
 
 
@@ -111,13 +119,17 @@ def collect(scenario: Scenario, run_dir: Path) -> VehicleResult:
     rel["pds"] = abs(pds["bus"] - pds["offline"]) / max(pds["offline"], 1.0)
     if interrupted:  # the prediction is of the whole run: no comparison
         rel = dict.fromkeys(rel, math.nan)
+    judged = None
+    if scenario.mode is Mode.REALTIME and not interrupted:  # J of the car: the corners' sum
+        j_bus, j_off = (sum(f[c]["j"] for c in CORNERS) for f in (bus, offline))
+        judged = verdict(scenario, plant, controller, abs(j_bus - j_off) / max(abs(j_off), 1e-300))
     frames = buslog.read(run_dir / "bus.log")
     return VehicleResult(
         scenario.name, scenario.vehicle.controller, scenario.vehicle.priority, bus, offline,
         rel, pds, done, interrupted, buslog.frames_per_tick(frames, done),
         {"plant": plant, "controller_node": controller,
          "sensor": _read(run_dir, "sensor", SensorReport),
-         "injector": _read(run_dir, "injector", InjectorReport)})
+         "injector": _read(run_dir, "injector", InjectorReport)}, judged)
 
 
 def write(run_dir: Path, result: VehicleResult) -> None:

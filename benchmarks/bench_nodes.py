@@ -83,6 +83,14 @@ def _rows(result: dict[str, Any], whole: dict[str, float]) -> dict[str, float]:
             rows[f"realtime {period}: plant lateness p99 [ms]"] = rt["plant lateness p99 ms"]
             for node, us in rt["cpu per tick us"].items():
                 rows[f"realtime {period}: CPU per tick, {node} (median) [us]"] = us
+    car = result.get("vehicle realtime 10ms")
+    if isinstance(car, dict):  # the full car (4 corners) in realtime at T = 10 ms
+        rows["full car, realtime 10ms: deadline misses [%]"] = 100 * car["deadline miss fraction"]
+        rows["full car, realtime 10ms: plant lateness p99 [ms]"] = car["plant lateness p99 ms"]
+        rows["full car, realtime 10ms: J relative deviation from the prediction"] = car[
+            "J relative deviation"]
+        for node, us in car["cpu per tick us"].items():
+            rows[f"full car, realtime 10ms: CPU per tick, {node} (median) [us]"] = us
     for key, value in whole.items():
         rows[f"make run table2_a: {key}"] = value
     return rows

@@ -184,6 +184,24 @@ def lockstep(path: Path, work: Path, run_id: str, tier: str, extra: tuple[str, .
             - launch_info.get("started_at", 0.0)}
 
 
+def vehicle_realtime(work: Path, tier: str, period_ms: float = 10.0,
+                     duration_s: float = 5.0) -> dict[str, Any] | str:
+    """The full car (scenarios/full_vehicle.toml) in realtime at ``period_ms``: its verdict's
+    figures and each node's CPU per tick."""
+    path = scenario_file(work, "vehicle_rt", "full_vehicle", mode="realtime",
+                         sample_period_s=period_ms / 1e3, duration_s=duration_s)
+    rc, m = launch(path, work, f"vehicle-rt-{period_ms:g}ms", tier)
+    if not m or "verdict" not in m:
+        return f"failed ({rc})"
+    plant, ctrl = m["plant"]["timing"], m["controller_node"]["timing"]
+    checks = {c["name"]: c["value"] for c in m["verdict"]["checks"]}
+    return {"exit": rc, "deadline miss fraction": checks["deadline misses"],
+            "plant lateness p99 ms": plant["lateness_p99_ms"],
+            "controller lateness p99 ms": ctrl["lateness_p99_ms"],
+            "J relative deviation": checks["J deviation from the offline prediction"],
+            "frames per tick": m["frames_per_tick"], "cpu per tick us": _cpu(m)}
+
+
 def median_run(runs: list[dict[str, Any] | str]) -> dict[str, Any] | str:
     """The median over repeats of one lockstep configuration (ticks/s, each node's CPU per
     tick); any failed repeat fails the row.  The rest is the first repeat's."""
@@ -297,7 +315,8 @@ def main(out_path: Path, tier: str, periods_ms: list[float], rt_duration_s: floa
                                             name + suffix.strip(" ()-").replace(" ", ""),
                                             tier, options, probe)
     result["realtime"] = sweep
-    if with_scaling:
+    if with_scaling:  # the full car's realtime row beside the scaling rows
+        result["vehicle realtime 10ms"] = vehicle_realtime(work, tier)
         result["scaling"] = scaling(work, tier, hop,
                                     [config["interface"], *([compare] if compare else [])],
                                     repeats=repeats)

@@ -22,9 +22,17 @@ from pathlib import Path
 import can
 import pytest
 
-from netsusp_core.protocol import Codec, NodeId, NodeState, NodeStatus
+from netsusp_core.protocol import (
+    ActuatorCommand,
+    Codec,
+    NodeId,
+    NodeState,
+    NodeStatus,
+    SamplePart,
+)
 from netsusp_core.scenario import load_scenario
 from netsusp_nodes.run import supervise
+from netsusp_nodes.watch import buslog
 
 ROOT = Path(__file__).resolve().parent.parent
 LONG = ROOT / "tests" / "data" / "scenarios_valid" / "long_faults.toml"
@@ -253,5 +261,23 @@ def test_a_killed_controller_is_restarted_and_rejoins_while_the_actuator_is_fail
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["interrupted"] is False
     assert metrics["controller_node"]["joined_at_tick"] > 0  # it rejoined a running loop
-    assert metrics["controller_node"]["silent_ticks"] > 0  # no command before a sample
+    # no command before a sample: the restarted controller's first valid command, stamped
+    # k, comes after the sample stamped k - m_sc reached it (the injector's RX frames in
+    # bus.log).  Whether it had to send invalid ones first (silent_ticks > 0, which this test
+    # asked until CI of f50f76b saw 0) depends on when the delayed samples come: sample
+    # J - 2 may reach it after it opened its bus and before its first gate.
+    sc = load_scenario(scenario, design=False)
+    joined, m_sc = metrics["controller_node"]["joined_at_tick"], sc.m_sc
+    codec = buslog.run_codec(sc, str(run / "run.keys.json"))  # the run's DBC and keys
+    seen: set[int] = set()
+    first_valid = None
+    for frame in buslog.read(run / "bus.log"):
+        r = codec.decode(frame, check=False)
+        if isinstance(r.record, SamplePart) and r.message and r.message.endswith("_RX"):
+            seen.add(r.record.stamp)
+        elif (isinstance(r.record, ActuatorCommand) and r.message == "ACTUATOR_CMD_TX"
+              and r.record.stamp >= joined and r.record.valid):
+            first_valid = r.record.stamp
+            break
+    assert first_valid is not None and first_valid - m_sc in seen, (first_valid, joined)
     assert metrics["plant"]["failsafe_episodes"] >= 1  # the actuator went passive meanwhile

@@ -22,7 +22,7 @@ if TYPE_CHECKING:  # (the netns helper imports this module: no python-can at run
 
 __all__ = ["PARENT_ENV", "die_with_parent", "socketcan_state", "NamespaceError", "interfaces",
            "is_private", "has_multicast_route", "check_udp_allowed", "deep_receive_queue",
-           "UDP_INTERFACES", "start_up_factor"]
+           "set_receive_queue", "UDP_INTERFACES", "start_up_factor"]
 
 #: The environment variable that gives a child process its parent's pid.
 PARENT_ENV = "NETSUSP_PARENT_PID"
@@ -120,8 +120,13 @@ def deep_receive_queue(bus: can.BusABC, size: int = 8 << 20) -> None:
     sock = getattr(bus, "socket", None)  # socketcan
     if sock is None:  # udp_multicast keeps its socket inside a helper object
         sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if sock is None:
-        return
+    if sock is not None:
+        set_receive_queue(sock, size)
+
+
+def set_receive_queue(sock: socket.socket, size: int) -> None:
+    """``size`` bytes of receive queue on ``sock`` (SO_RCVBUFFORCE as root, else SO_RCVBUF,
+    which the kernel caps at net.core.rmem_max); nothing if both are refused."""
     for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
         if option is None:
             continue

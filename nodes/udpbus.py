@@ -15,9 +15,9 @@ joins only the groups of the IDs it reads, on a socket bound to the filter port 
 ``IP_MULTICAST_ALL`` off: the kernel drops every other frame before any Python runs.
 python-can's software filter still runs behind it, so hash-sharing IDs (29-bit ones fold
 onto 2**23 groups) change no result.  Filters that are not exact (a mask), none, or a kernel
-that refuses more memberships (``net.ipv4.igmp_max_memberships``, 20 by default; the udp tier's namespace
-raises it to 2048) leave the
-bus on its group, receiving everything: slower, never wrong.
+that refuses more memberships (``net.ipv4.igmp_max_memberships``, 20 by default; the udp
+tier's namespace raises it to 2048) leave the bus on its group, receiving everything:
+slower, never wrong.
 
 Consequence: a node hears only what a ``netsusp_udp`` bus sends.  A plain ``udp_multicast``
 sender reaches the recorder and the watchers, not the nodes: inject with ``-i netsusp_udp``.
@@ -25,6 +25,7 @@ sender reaches the recorder and the watchers, not the nodes: inject with ``-i ne
 
 from __future__ import annotations
 
+import functools
 import ipaddress
 import logging
 import math
@@ -39,6 +40,8 @@ from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
 from can.interfaces.udp_multicast.utils import pack_message
 from can.typechecking import CanFilters
+
+from .host import set_receive_queue
 
 __all__ = ["FILTER_PORT_OFFSET", "FilteredUdpBus", "exact_ids", "frame_from_datagram",
            "id_group", "sane_frame"]
@@ -56,6 +59,7 @@ _IPV4_BASE = int(ipaddress.IPv4Address("239.128.0.0"))  # 239.128.0.0/9, adminis
 _IPV6_BASE = int(ipaddress.IPv6Address("ff15:6e73:7573:7000::"))  # site scope, "nsusp"
 
 
+@functools.lru_cache(maxsize=4096)  # a sender looks it up per frame
 def id_group(frame_id: int, extended: bool, ipv6: bool = False) -> str:
     """The multicast group of one identifier: 11-bit IDs one each, 29-bit ones folded
     onto the rest of 239.128.0.0/9 (IPv6: ff15:6e73:7573:7000::/64, one each)."""
@@ -80,6 +84,16 @@ def exact_ids(filters: CanFilters | None) -> list[tuple[int, bool]] | None:
     return out
 
 
+def _sane_fields(ident: object, extended: object, flags: tuple[object, ...], dlc: object,
+                 length: int, fd: object) -> bool:
+    """Whether a frame's fields have the types and ranges a CAN frame has: an int ID in
+    range for its kind, bool flags, an int DLC (None: from the data) and at most 8 data
+    bytes (64 in CAN FD)."""
+    return (type(ident) is int and 0 <= ident < (1 << (29 if extended else 11))
+            and all(type(f) is bool for f in flags) and (dlc is None or type(dlc) is int)
+            and 0 <= length <= (64 if fd else 8))
+
+
 def sane_frame(msg: can.Message) -> can.Message | None:
     """The frame with every field of the type and range a CAN frame has, rebuilt (the
     sender's ``channel`` dropped: any string on udp_multicast), or None.  python-can's
@@ -89,9 +103,7 @@ def sane_frame(msg: can.Message) -> can.Message | None:
         ident, data, stamp = msg.arbitration_id, bytes(msg.data), msg.timestamp
         flags = (msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd,
                  msg.bitrate_switch, msg.error_state_indicator)
-        if (type(ident) is not int or not 0 <= ident < (1 << (29 if msg.is_extended_id else 11))
-                or not all(type(f) is bool for f in flags) or type(msg.dlc) is not int
-                or not 0 <= len(data) <= (64 if msg.is_fd else 8)
+        if (not _sane_fields(ident, msg.is_extended_id, flags, msg.dlc, len(data), msg.is_fd)
                 or not isinstance(stamp, int | float) or not math.isfinite(stamp)):
             return None
         return can.Message(timestamp=float(stamp), arbitration_id=ident, data=data,
@@ -121,11 +133,8 @@ def frame_from_datagram(datagram: bytes, timestamp: float) -> can.Message | None
         raise TypeError(f"not a frame's fields: {sorted(fields.keys() - _KEYS)}")
     f = _DEFAULTS | fields
     ident, ext, dlc, data = f["arbitration_id"], f["is_extended_id"], f["dlc"], f["data"]
-    if (type(ident) is not int or not all(type(f[k]) is bool for k in _FLAGS)
-            or not 0 <= ident < (1 << (29 if ext else 11))):
-        return None
     data = b"" if data is None or f["is_remote_frame"] else bytes(data)  # as can.Message
-    if not 0 <= len(data) <= (64 if f["is_fd"] else 8) or (dlc is not None and type(dlc) is not int):
+    if not _sane_fields(ident, ext, tuple(f[k] for k in _FLAGS), dlc, len(data), f["is_fd"]):
         return None
     try:
         return can.Message(timestamp=timestamp, arbitration_id=ident, data=data,
@@ -147,7 +156,6 @@ class FilteredUdpBus(UdpMulticastBus):
     def __init__(self, channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv4,
                  port: int = 43113, hop_limit: int = 1, fd: bool = True,
                  **kwargs: Any) -> None:
-        self._ids: list[tuple[int, bool]] | None = None
         self._filter_rx: GeneralPurposeUdpMulticastBus | None = None
         self._joined_main = True
         super().__init__(channel, port, hop_limit, fd=fd, **kwargs)
@@ -163,11 +171,9 @@ class FilteredUdpBus(UdpMulticastBus):
             return  # BusABC.__init__, before the socket: __init__ applies them again
         ids = exact_ids(filters)
         if ids is not None and self._listen(ids):
-            self._ids = ids
             self._main_group(join=False)
             self._multicast = self._filter_rx  # type: ignore[assignment]
         else:
-            self._ids = None
             self._main_group(join=True)
             self._multicast = self._sender
 
@@ -191,13 +197,7 @@ class FilteredUdpBus(UdpMulticastBus):
                 self._membership(sock, group, join=True)
             # the same receive queue as the main socket (host.deep_receive_queue ran on it)
             size = self._sender._socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-            for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-                if option is not None:
-                    try:
-                        sock.setsockopt(socket.SOL_SOCKET, option, size // 2)  # kernel doubles
-                        break
-                    except OSError:
-                        continue
+            set_receive_queue(sock, size // 2)  # getsockopt reports the kernel's double
         except OSError as exc:  # ENOBUFS: more than igmp_max_memberships groups
             rx.shutdown()
             log.warning("no kernel filter for %d IDs on %s (%s): every frame is unpacked",
@@ -272,7 +272,7 @@ class FilteredUdpBus(UdpMulticastBus):
     @property
     def kernel_filtered(self) -> bool:
         """Whether the kernel filters this bus's frames (exact-ID filters, groups joined)."""
-        return self._ids is not None
+        return self._multicast is not self._sender
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_fd and self.protocol is not can.CanProtocol.CAN_FD:

@@ -57,6 +57,11 @@ class Verdict:
     def kept_time(self) -> bool:
         return all(c.ok for c in self.checks)
 
+    def to_json(self) -> dict[str, Any]:
+        """metrics.json's ``verdict``: kept_time and every check with its ``ok``."""
+        return {"kept_time": self.kept_time,
+                "checks": [{**asdict(c), "ok": c.ok} for c in self.checks]}
+
     def line(self) -> str:
         """One line saying whether and why."""
         if self.kept_time:
@@ -169,8 +174,7 @@ class RunResult:
             node = getattr(self, name)
             out[name] = None if node is None else node.to_json()
         if self.verdict is not None:
-            out["verdict"] = {"kept_time": self.verdict.kept_time,
-                              "checks": [{**asdict(c), "ok": c.ok} for c in self.verdict.checks]}
+            out["verdict"] = self.verdict.to_json()
         out["security"] = self.security
         return {"schema": SCHEMA_VERSION, **out}
 

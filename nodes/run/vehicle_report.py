@@ -81,10 +81,7 @@ class VehicleResult:
                 "car": self.car,
                 "ticks_done": self.ticks_done, "interrupted": self.interrupted,
                 "frames_per_tick": self.frames_per_tick,
-                **({} if self.verdict is None else {"verdict": {
-                    "kept_time": self.verdict.kept_time,
-                    "checks": [{"name": c.name, "value": c.value, "limit": c.limit,
-                                "ok": c.ok} for c in self.verdict.checks]}}),
+                **({} if self.verdict is None else {"verdict": self.verdict.to_json()}),
                 **{n: None if r is None else r.to_json() for n, r in self.nodes.items()}}
 
 
